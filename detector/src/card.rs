@@ -1,0 +1,309 @@
+//! The model card: the JSON file shipped next to each ONNX model (`models/<name>.json`).
+//!
+//! Only the fields the detector needs are typed here; the validation figures and training
+//! settings are kept as they are for reporting.
+
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// Why a model card could not be used.
+#[derive(Debug, thiserror::Error)]
+pub enum CardError {
+    /// The file could not be read.
+    #[error("cannot read model card {path}: {source}")]
+    Io {
+        /// The card's path.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The file is not valid card JSON.
+    #[error("model card {path} is not valid: {source}")]
+    Json {
+        /// The card's path.
+        path: PathBuf,
+        /// The parse error (with line and column).
+        source: serde_json::Error,
+    },
+    /// The JSON parsed, but a value is unusable.
+    #[error("model card {path}: {reason}")]
+    Invalid {
+        /// The card's path.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+/// The colour layout a model expects.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ColorSpace {
+    /// Three planes: red, green, blue.
+    Rgb,
+    /// One plane of luma (ITU-R 601 weights, as Pillow's `convert("L")`).
+    Gray,
+}
+
+/// The model input as the card describes it (always NCHW float32).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct InputSpec {
+    /// Name of the ONNX input.
+    pub name: String,
+    /// Tensor layout; only `"NCHW"` is supported.
+    pub layout: String,
+    /// Element type; only `"float32"` is supported.
+    pub dtype: String,
+    /// Number of channels (1 or 3).
+    pub channels: usize,
+    /// Input height in pixels.
+    pub height: usize,
+    /// Input width in pixels.
+    pub width: usize,
+    /// Colour layout of the channels.
+    pub color: ColorSpace,
+    /// Factor applied to the 0–255 pixel values before normalisation (normally 1/255).
+    pub scale: f32,
+    /// Per-channel mean subtracted after scaling.
+    pub mean: Vec<f32>,
+    /// Per-channel standard deviation divided by after subtracting the mean.
+    pub std: Vec<f32>,
+}
+
+/// The model output as the card describes it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OutputSpec {
+    /// Name of the ONNX output.
+    pub name: String,
+}
+
+/// Detection error rates the planner uses for this model.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PlannerRates {
+    /// Probability that a target in view is missed (1 − recall of the target classes).
+    pub e_d: f64,
+    /// Probability that an empty view is reported as a target.
+    pub e_f: f64,
+}
+
+/// A model card (`models/<name>.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModelCard {
+    /// Short model name, e.g. `fire`.
+    pub name: String,
+    /// Class names; the index is the model's output index.
+    pub classes: Vec<String>,
+    /// The classes that count as a find (everything else is `spare`).
+    pub target_classes: Vec<String>,
+    /// The input tensor.
+    pub input: InputSpec,
+    /// The output tensor.
+    pub output: OutputSpec,
+    /// e_d and e_f for the planner.
+    pub planner: PlannerRates,
+    /// Validation figures as written by the training script (kept for reports).
+    #[serde(default)]
+    pub validation: serde_json::Value,
+    /// Seed statistics as written by the training script (kept for reports).
+    #[serde(default)]
+    pub seeds: serde_json::Value,
+}
+
+impl ModelCard {
+    /// Reads and checks a card.
+    pub fn load(path: &Path) -> Result<Self, CardError> {
+        let text = std::fs::read_to_string(path).map_err(|source| CardError::Io {
+            path: path.to_owned(),
+            source,
+        })?;
+        Self::parse(&text, path)
+    }
+
+    /// Parses and checks card JSON; `path` is only used in error messages.
+    pub fn parse(text: &str, path: &Path) -> Result<Self, CardError> {
+        let card: ModelCard = serde_json::from_str(text).map_err(|source| CardError::Json {
+            path: path.to_owned(),
+            source,
+        })?;
+        card.check().map_err(|reason| CardError::Invalid {
+            path: path.to_owned(),
+            reason,
+        })?;
+        Ok(card)
+    }
+
+    /// Index of the `spare` class.
+    pub fn spare_index(&self) -> usize {
+        // `check` guarantees it exists.
+        self.classes.iter().position(|c| c == "spare").unwrap_or(0)
+    }
+
+    /// Indices of the target classes.
+    pub fn target_indices(&self) -> Vec<usize> {
+        self.target_classes
+            .iter()
+            .filter_map(|t| self.classes.iter().position(|c| c == t))
+            .collect()
+    }
+
+    fn check(&self) -> Result<(), String> {
+        let i = &self.input;
+        if self.classes.len() < 2 {
+            return Err(format!(
+                "needs at least 2 classes, has {:?}",
+                self.classes
+            ));
+        }
+        if !self.classes.iter().any(|c| c == "spare") {
+            return Err(format!(
+                "classes {:?} have no \"spare\" (background) class",
+                self.classes
+            ));
+        }
+        if self.target_classes.is_empty() {
+            return Err("target_classes is empty".into());
+        }
+        for t in &self.target_classes {
+            if !self.classes.contains(t) || t == "spare" {
+                return Err(format!(
+                    "target class {t:?} is not one of the non-spare classes {:?}",
+                    self.classes
+                ));
+            }
+        }
+        if i.layout != "NCHW" {
+            return Err(format!(
+                "input.layout is {:?}, only \"NCHW\" is supported",
+                i.layout
+            ));
+        }
+        if i.dtype != "float32" {
+            return Err(format!(
+                "input.dtype is {:?}, only \"float32\" is supported",
+                i.dtype
+            ));
+        }
+        let want_channels = match i.color {
+            ColorSpace::Rgb => 3,
+            ColorSpace::Gray => 1,
+        };
+        if i.channels != want_channels {
+            return Err(format!(
+                "input.channels is {} but input.color {:?} needs {want_channels}",
+                i.channels, i.color
+            ));
+        }
+        if i.width == 0 || i.height == 0 || i.width > 8192 || i.height > 8192 {
+            return Err(format!(
+                "input size {}x{} is outside 1..=8192",
+                i.width, i.height
+            ));
+        }
+        if i.mean.len() != i.channels || i.std.len() != i.channels {
+            return Err(format!(
+                "input.mean has {} and input.std {} values, need one per channel ({})",
+                i.mean.len(),
+                i.std.len(),
+                i.channels
+            ));
+        }
+        if let Some(s) = i.std.iter().find(|s| !(s.is_finite() && **s > 0.0)) {
+            return Err(format!("input.std has the value {s}, must be > 0"));
+        }
+        if !i.mean.iter().all(|m| m.is_finite()) || !(i.scale.is_finite() && i.scale > 0.0) {
+            return Err("input.mean / input.scale must be finite (scale > 0)".into());
+        }
+        for (k, v) in [("e_d", self.planner.e_d), ("e_f", self.planner.e_f)] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(format!("planner.{k} = {v} is not a probability"));
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+
+    pub(crate) fn sample_json() -> String {
+        r#"{
+          "name": "t", "classes": ["fire", "smoke", "spare"], "target_classes": ["fire", "smoke"],
+          "input": {"name": "input", "layout": "NCHW", "dtype": "float32", "channels": 3,
+                    "height": 4, "width": 8, "color": "rgb", "scale": 0.00392156862745098,
+                    "mean": [0.5, 0.4, 0.3], "std": [0.25, 0.2, 0.1]},
+          "output": {"name": "logits"},
+          "planner": {"e_d": 0.1, "e_f": 0.05}
+        }"#
+        .to_string()
+    }
+
+    fn parse(s: &str) -> Result<ModelCard, CardError> {
+        ModelCard::parse(s, Path::new("x.json"))
+    }
+
+    #[test]
+    fn parses_a_valid_card() {
+        let c = parse(&sample_json()).expect("valid");
+        assert_eq!(c.spare_index(), 2);
+        assert_eq!(c.target_indices(), vec![0, 1]);
+        assert_eq!(c.input.color, ColorSpace::Rgb);
+    }
+
+    #[test]
+    fn refuses_broken_json_with_position() {
+        let err = parse("{ \"name\": ").unwrap_err();
+        assert!(matches!(err, CardError::Json { .. }));
+        assert!(err.to_string().contains("x.json"), "{err}");
+        assert!(err.to_string().contains("line"), "{err}");
+    }
+
+    #[test]
+    fn refuses_missing_field() {
+        let s = sample_json().replace(r#""output": {"name": "logits"},"#, "");
+        let err = parse(&s).unwrap_err();
+        assert!(err.to_string().contains("output"), "{err}");
+    }
+
+    #[test]
+    fn refuses_bad_values() {
+        let cases = [
+            (
+                sample_json().replace(r#""channels": 3"#, r#""channels": 1"#),
+                "needs 3",
+            ),
+            (
+                sample_json().replace("[0.25, 0.2, 0.1]", "[0.25, 0.0, 0.1]"),
+                "must be > 0",
+            ),
+            (
+                sample_json().replace("[0.5, 0.4, 0.3]", "[0.5]"),
+                "one per channel",
+            ),
+            (sample_json().replace("NCHW", "NHWC"), "NCHW"),
+            (
+                sample_json().replace(r#""spare"]"#, r#""other"]"#),
+                "no \"spare\"",
+            ),
+            (
+                sample_json().replace(r#"["fire", "smoke"]"#, r#"["dog"]"#),
+                "\"dog\"",
+            ),
+            (
+                sample_json().replace(r#""e_d": 0.1"#, r#""e_d": 1.5"#),
+                "e_d",
+            ),
+        ];
+        for (s, want) in cases {
+            let err = parse(&s).unwrap_err();
+            assert!(matches!(err, CardError::Invalid { .. }), "{err}");
+            assert!(err.to_string().contains(want), "{err} should contain {want}");
+        }
+    }
+
+    #[test]
+    fn missing_file_names_the_path() {
+        let err = ModelCard::load(Path::new("/nonexistent/card.json")).unwrap_err();
+        assert!(err.to_string().contains("/nonexistent/card.json"), "{err}");
+    }
+}

@@ -1,0 +1,15 @@
+//! Planner library of the search drone: the probability map over camera-footprint cells, the
+//! paper's Bayesian update, the search planners (Naive, Zigzag, Lin & Goodrich 2014 and the
+//! paper's windowing planner), the rotary-wing energy model, and the Monte Carlo study that
+//! reproduces the paper's simulation tables.
+//!
+//! Paper: Khosravi, Arora, Enayati, Pishro-Nik, "A Search and Detection Autonomous Drone
+//! System: from Design to Implementation". Equation names in doc comments are the paper's
+//! LaTeX labels.
+
+pub mod belief;
+pub mod energy;
+pub mod grid;
+pub mod planners;
+pub mod prior;
+pub mod sim;

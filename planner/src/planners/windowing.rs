@@ -1,0 +1,230 @@
+//! The paper's windowing planner (Algorithm 1, eqs. `defineregion` to `minimizeT`), as we read it.
+//!
+//! Two levels, both re-evaluated on the updated map:
+//!
+//! * **Region choice** (eq. `argmaxregion`, `argmaxregion1` and the R_n rule). Cells are grouped
+//!   into W×W regions. From the current region R_c: R_max is the region of highest mass,
+//!   R_max^local the best of the 8 neighbours of R_c, R_p the neighbour of R_c on the straight
+//!   line towards R_max (the 8-direction nearest to it). The next region is R_p when
+//!   `P(R_max)/P(R_max^local) > d(R_c,R_max)/d(R_c,R_max^local)` (centre distances in metres),
+//!   else R_max^local. Settled here: when R_c itself is R_max the drone stays in R_c (the rule
+//!   needs R_max ≠ R_c to define R_p); ties go to the lowest region index.
+//! * **Cell step** (eqs. `argminimizeT`, `minimizeT`). From the current cell o_t each of the 8
+//!   neighbours a is scored by the straight run of up to W cells starting at a in the direction
+//!   o_t→a: `E[T_a] = Σ_i t_i·p_{a_i} + (M−W)·τ·(1 − Σ_i p_{a_i})`, with t_i the flight plus
+//!   hover time until the i-th photo of the run and τ the time of one look along the shorter cell
+//!   side, which puts the paper's "(M−W) steps" in seconds. The lowest score wins, ties to the
+//!   first neighbour in [`NEIGHBOUR_OFFSETS`] order.
+//!
+//! A literal reading livelocks (DESIGN.md §2): re-deciding every W observations even while in
+//! transit let the drone shuttle between two regions over exhausted cells, and runs that reached
+//! out of the region pulled it between two cells. So, our reading:
+//!
+//! * W observations are counted only *inside* the chosen region; the region is re-decided after
+//!   W of them. Outside it the drone is in transit: only neighbours that bring it closer (in
+//!   cells) to the chosen region are candidates, so it arrives in at most the region distance
+//!   steps. Photos are taken and the map is updated on every step, in transit too.
+//! * Inside the region, candidates and runs are clipped to the region.
+//! * With no candidate (a 1×1 region), the drone looks at the current cell again.
+//!
+//! Every region decision is thus followed by W looks inside the chosen region, each lowering its
+//! mass, so no region keeps winning forever and missions end (tested below and in `tests/`).
+
+use super::{Planner, SearchState};
+use crate::belief::{Belief, RegionId, RegionLayout};
+use crate::grid::{CellId, Grid, NEIGHBOUR_OFFSETS};
+
+/// The windowing planner with window W.
+pub struct Windowing {
+    w: usize,
+    layout: RegionLayout,
+    target: Option<RegionId>,
+    looks_in_target: usize,
+}
+
+impl Windowing {
+    /// A windowing planner on `grid` with window `w` (W ≥ 1; W larger than the grid gives one
+    /// region and pure cell-level planning).
+    pub fn new(grid: &Grid, w: usize) -> Windowing {
+        Windowing { w: w.max(1), layout: RegionLayout::new(grid, w), target: None, looks_in_target: 0 }
+    }
+
+    fn region_distance(&self, grid: &Grid, a: RegionId, b: RegionId) -> f64 {
+        let (ax, ay) = self.layout.centre(a, grid);
+        let (bx, by) = self.layout.centre(b, grid);
+        ((ax - bx).powi(2) + (ay - by).powi(2)).sqrt()
+    }
+
+    /// The region rule of Algorithm 1.
+    fn choose_region(&self, grid: &Grid, belief: &Belief, current: CellId) -> RegionId {
+        let layout = &self.layout;
+        let rc = layout.region_of(current);
+        let r_max = (0..layout.len()).fold(0, |best, r| if belief.region_p(r) > belief.region_p(best) { r } else { best });
+        if r_max == rc {
+            return rc;
+        }
+        let (cc, cr) = layout.col_row(rc);
+        let neighbour = |dc: isize, dr: isize| {
+            let (nc, nr) = (cc as isize + dc, cr as isize + dr);
+            (nc >= 0 && nr >= 0 && (nc as usize) < layout.cols && (nr as usize) < layout.rows)
+                .then(|| nr as usize * layout.cols + nc as usize)
+        };
+        let r_local = NEIGHBOUR_OFFSETS
+            .iter()
+            .filter_map(|&(dc, dr)| neighbour(dc, dr))
+            .fold(None, |best: Option<RegionId>, r| match best {
+                Some(b) if belief.region_p(b) >= belief.region_p(r) => Some(b),
+                _ => Some(r),
+            })
+            .expect("a region other than R_c exists, so R_c has a neighbour");
+        let (mc, mr) = layout.col_row(r_max);
+        let (dx, dy) = (mc as f64 - cc as f64, mr as f64 - cr as f64);
+        let scale = dx.abs().max(dy.abs());
+        let r_p = neighbour((dx / scale).round() as isize, (dy / scale).round() as isize)
+            .expect("the step towards an existing region stays on the layout");
+        let p_local = belief.region_p(r_local);
+        if p_local <= 0.0 {
+            return r_p;
+        }
+        let mass_ratio = belief.region_p(r_max) / p_local;
+        let distance_ratio = self.region_distance(grid, rc, r_max) / self.region_distance(grid, rc, r_local);
+        if mass_ratio > distance_ratio { r_p } else { r_local }
+    }
+
+    /// Cells between the current cell and the nearest cell of `region`, in king moves.
+    fn cells_to_region(&self, grid: &Grid, cell: CellId, region: RegionId) -> usize {
+        let ((c0, c1), (r0, r1)) = self.layout.cell_bounds(region, grid);
+        let (c, r) = grid.col_row(cell);
+        let gap = |v: usize, lo: usize, hi: usize| if v < lo { lo - v } else { v.saturating_sub(hi - 1) };
+        gap(c, c0, c1).max(gap(r, r0, r1))
+    }
+
+    /// Eq. `minimizeT` for the run starting at `first` in direction `(dc, dr)`.
+    fn run_score(&self, state: &SearchState<'_>, first: CellId, dir: (isize, isize), within: Option<RegionId>) -> f64 {
+        let grid = state.grid;
+        let kin = state.kinematics;
+        let step_s = kin.travel_s(grid, state.current, first);
+        let mut t = step_s + kin.hover_s;
+        let mut cell = first;
+        let mut score = 0.0;
+        let mut mass = 0.0;
+        for i in 0..self.w {
+            let p = state.belief.p(cell);
+            score += t * p;
+            mass += p;
+            if i + 1 == self.w {
+                break;
+            }
+            match grid.offset(cell, dir.0, dir.1) {
+                Some(next) if within.is_none_or(|r| self.layout.region_of(next) == r) => {
+                    t += kin.travel_s(grid, cell, next) + kin.hover_s;
+                    cell = next;
+                }
+                _ => break,
+            }
+        }
+        let m = grid.len() as f64;
+        let tau = kin.min_look_s(grid);
+        score + (m - self.w as f64).max(0.0) * tau * (1.0 - mass).max(0.0)
+    }
+}
+
+impl Planner for Windowing {
+    fn name(&self) -> &str {
+        "windowing"
+    }
+
+    fn next_cell(&mut self, state: &SearchState<'_>) -> CellId {
+        let grid = state.grid;
+        let current = state.current;
+        let target = match self.target {
+            Some(t) if self.looks_in_target < self.w => t,
+            _ => {
+                let t = self.choose_region(grid, state.belief, current);
+                self.target = Some(t);
+                self.looks_in_target = 0;
+                t
+            }
+        };
+        let in_target = self.layout.region_of(current) == target;
+        let distance_now = self.cells_to_region(grid, current, target);
+        let mut best: Option<(f64, CellId)> = None;
+        for &(dc, dr) in &NEIGHBOUR_OFFSETS {
+            let Some(a) = grid.offset(current, dc, dr) else { continue };
+            let allowed = if in_target {
+                self.layout.region_of(a) == target
+            } else {
+                self.cells_to_region(grid, a, target) < distance_now
+            };
+            if !allowed {
+                continue;
+            }
+            let score = self.run_score(state, a, (dc, dr), in_target.then_some(target));
+            if best.is_none_or(|(s, _)| score < s) {
+                best = Some((score, a));
+            }
+        }
+        let next = best.map_or(current, |(_, a)| a);
+        if self.layout.region_of(next) == target {
+            self.looks_in_target += 1;
+        }
+        next
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::belief::SensorModel;
+    use crate::planners::Kinematics;
+    use crate::prior::Prior;
+
+    fn kin() -> Kinematics {
+        Kinematics { speed_mps: 20.0, hover_s: 3.0 }
+    }
+
+    #[test]
+    fn heads_for_the_mass_and_searches_it() {
+        let grid = Grid::new(12, 12, 30.0, 30.0);
+        let mut w = vec![1e-6; grid.len()];
+        w[grid.id(10, 10)] = 1.0;
+        w[grid.id(11, 10)] = 1.0;
+        let prior = Prior::from_weights(&grid, w, "t").unwrap();
+        let mut belief = Belief::new(&grid, &prior, SensorModel::new(0.1, 0.0).unwrap(), 3);
+        let mut planner = Windowing::new(&grid, 3);
+        let mut current = grid.id(0, 0);
+        let mut visited = Vec::new();
+        for _ in 0..16 {
+            current = planner.next_cell(&SearchState { grid: &grid, belief: &belief, current, kinematics: kin() });
+            belief.observe_nothing(current);
+            visited.push(current);
+        }
+        assert!(visited.contains(&grid.id(10, 10)) && visited.contains(&grid.id(11, 10)), "{visited:?}");
+        // Every step is a king move: the path is flyable.
+        let mut prev = grid.id(0, 0);
+        for &c in &visited {
+            let (a, b) = (grid.col_row(prev), grid.col_row(c));
+            assert!(a.0.abs_diff(b.0) <= 1 && a.1.abs_diff(b.1) <= 1, "{a:?} -> {b:?}");
+            prev = c;
+        }
+    }
+
+    #[test]
+    fn window_larger_than_grid_plans_cell_by_cell() {
+        let grid = Grid::new(3, 2, 30.0, 30.0);
+        let prior = Prior::uniform(&grid);
+        let belief = Belief::new(&grid, &prior, SensorModel::new(0.1, 0.0).unwrap(), 10);
+        let mut planner = Windowing::new(&grid, 10);
+        let next = planner.next_cell(&SearchState { grid: &grid, belief: &belief, current: 0, kinematics: kin() });
+        assert!(next != 0 && next < grid.len());
+    }
+
+    #[test]
+    fn single_cell_region_looks_again() {
+        let grid = Grid::new(1, 1, 30.0, 30.0);
+        let prior = Prior::uniform(&grid);
+        let belief = Belief::new(&grid, &prior, SensorModel::new(0.1, 0.0).unwrap(), 1);
+        let mut planner = Windowing::new(&grid, 1);
+        assert_eq!(planner.next_cell(&SearchState { grid: &grid, belief: &belief, current: 0, kinematics: kin() }), 0);
+    }
+}
