@@ -1,0 +1,60 @@
+//! One Bayesian update plus one planning decision, per planner, on the paper's grid
+//! (63 × 84 = 5,292 cells) and on a 1,000 × 1,000 grid.
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use planner::belief::{Belief, SensorModel};
+use planner::grid::Grid;
+use planner::planners::{Kinematics, PlannerKind, SearchState};
+use planner::prior::{MixtureDraw, Prior};
+use rand::SeedableRng;
+use std::hint::black_box;
+
+fn grids() -> Vec<(&'static str, Grid)> {
+    vec![
+        ("paper-5292", Grid::new(63, 84, 31.8, 23.9)),
+        ("1M", Grid::new(1000, 1000, 31.8, 23.9)),
+    ]
+}
+
+fn update_and_decide(c: &mut Criterion) {
+    let kinematics = Kinematics {
+        speed_mps: 20.0,
+        hover_s: 3.0,
+    };
+    let sensor = SensorModel::new(0.1, 0.01).expect("valid rates");
+    for (label, grid) in grids() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let spec = MixtureDraw {
+            components: 3,
+            sigma_min_m: 100.0,
+            sigma_max_m: 300.0,
+            uniform_weight: 0.0,
+        }
+        .draw(&grid, &mut rng);
+        let prior = Prior::mixture(&grid, &spec).expect("valid mixture");
+        for kind in [PlannerKind::Windowing { w: 3 }, PlannerKind::Zigzag] {
+            let mut belief = Belief::new(&grid, &prior, sensor, kind.region_w());
+            let mut planner = kind.build(&grid, &belief, 0, kinematics);
+            let mut current = 0;
+            c.bench_function(&format!("update+decide/{}/{label}", kind.name()), |b| {
+                b.iter(|| {
+                    belief.observe_nothing(current);
+                    let state = SearchState {
+                        grid: &grid,
+                        belief: &belief,
+                        current,
+                        kinematics,
+                    };
+                    current = black_box(planner.next_cell(&state));
+                })
+            });
+        }
+    }
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default().sample_size(30).warm_up_time(std::time::Duration::from_millis(500)).measurement_time(std::time::Duration::from_secs(3));
+    targets = update_and_decide
+}
+criterion_main!(benches);

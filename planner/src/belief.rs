@@ -85,7 +85,12 @@ impl RegionLayout {
     /// Regions of `w × w` cells over `grid`.
     pub fn new(grid: &Grid, w: usize) -> RegionLayout {
         let w = w.max(1);
-        RegionLayout { w, cols: grid.cols.div_ceil(w), rows: grid.rows.div_ceil(w), grid_cols: grid.cols }
+        RegionLayout {
+            w,
+            cols: grid.cols.div_ceil(w),
+            rows: grid.rows.div_ceil(w),
+            grid_cols: grid.cols,
+        }
     }
 
     /// Number of regions.
@@ -116,13 +121,19 @@ impl RegionLayout {
         let (rc, rr) = self.col_row(region);
         let c0 = rc * self.w;
         let r0 = rr * self.w;
-        ((c0, (c0 + self.w).min(grid.cols)), (r0, (r0 + self.w).min(grid.rows)))
+        (
+            (c0, (c0 + self.w).min(grid.cols)),
+            (r0, (r0 + self.w).min(grid.rows)),
+        )
     }
 
     /// Centre of a region in local metres (of its clipped extent).
     pub fn centre(&self, region: RegionId, grid: &Grid) -> (f64, f64) {
         let ((c0, c1), (r0, r1)) = self.cell_bounds(region, grid);
-        ((c0 + c1) as f64 * 0.5 * grid.cell_w, (r0 + r1) as f64 * 0.5 * grid.cell_h)
+        (
+            (c0 + c1) as f64 * 0.5 * grid.cell_w,
+            (r0 + r1) as f64 * 0.5 * grid.cell_h,
+        )
     }
 }
 
@@ -143,7 +154,11 @@ pub struct Belief {
 impl Belief {
     /// A belief initialised to `prior`, with regions of `region_w × region_w` cells.
     pub fn new(grid: &Grid, prior: &Prior, sensor: SensorModel, region_w: usize) -> Belief {
-        assert_eq!(prior.probabilities().len(), grid.len(), "prior built for another grid");
+        assert_eq!(
+            prior.probabilities().len(),
+            grid.len(),
+            "prior built for another grid"
+        );
         let regions = RegionLayout::new(grid, region_w);
         let mut belief = Belief {
             weights: prior.probabilities().to_vec(),
@@ -273,12 +288,28 @@ mod tests {
     /// The paper's update written out literally (O(M)), for comparison.
     fn closed_form(p: &[f64], i: usize, s: SensorModel) -> Vec<f64> {
         let b = s.e_d * p[i] + (1.0 - s.e_f) * (1.0 - p[i]);
-        p.iter().enumerate().map(|(j, &pj)| if j == i { pj * s.e_d / b } else { pj * (1.0 - s.e_f) / b }).collect()
+        p.iter()
+            .enumerate()
+            .map(|(j, &pj)| {
+                if j == i {
+                    pj * s.e_d / b
+                } else {
+                    pj * (1.0 - s.e_f) / b
+                }
+            })
+            .collect()
     }
 
     fn random_prior(grid: &Grid, seed: u64) -> Prior {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-        Prior::from_weights(grid, (0..grid.len()).map(|_| rng.r#gen::<f64>().powi(4)).collect(), "t").unwrap()
+        Prior::from_weights(
+            grid,
+            (0..grid.len())
+                .map(|_| rng.r#gen::<f64>().powi(4))
+                .collect(),
+            "t",
+        )
+        .unwrap()
     }
 
     #[test]
@@ -295,11 +326,21 @@ mod tests {
             reference = closed_form(&reference, i, sensor);
         }
         for (cell, r) in reference.iter().enumerate() {
-            assert!((belief.p(cell) - r).abs() <= 1e-9 * r.max(1e-300), "cell {cell}: {} vs {r}", belief.p(cell));
+            assert!(
+                (belief.p(cell) - r).abs() <= 1e-9 * r.max(1e-300),
+                "cell {cell}: {} vs {r}",
+                belief.p(cell)
+            );
         }
         for region in 0..belief.regions().len() {
-            let expect: f64 = (0..grid.len()).filter(|&c| belief.regions().region_of(c) == region).map(|c| reference[c]).sum();
-            assert!((belief.region_p(region) - expect).abs() <= 1e-9 * expect, "region {region}");
+            let expect: f64 = (0..grid.len())
+                .filter(|&c| belief.regions().region_of(c) == region)
+                .map(|c| reference[c])
+                .sum();
+            assert!(
+                (belief.region_p(region) - expect).abs() <= 1e-9 * expect,
+                "region {region}"
+            );
         }
     }
 
@@ -317,9 +358,12 @@ mod tests {
                 belief.observe_nothing(4);
                 reference = closed_form(&reference, 4, sensor);
             }
-            for cell in 0..9 {
-                let r = reference[cell];
-                assert!((belief.p(cell) - r).abs() <= 1e-9 * r.max(1e-300), "e_d {e_d} cell {cell}: {} vs {r}", belief.p(cell));
+            for (cell, &r) in reference.iter().enumerate() {
+                assert!(
+                    (belief.p(cell) - r).abs() <= 1e-9 * r.max(1e-300),
+                    "e_d {e_d} cell {cell}: {} vs {r}",
+                    belief.p(cell)
+                );
             }
             let sum: f64 = belief.probabilities().iter().sum();
             assert!((sum - 1.0).abs() < 1e-12, "sum {sum}");

@@ -49,7 +49,8 @@ impl PowerModel {
         let v2 = v * v;
         let blade = self.p0_w * (1.0 + 3.0 * v2 / (self.u_tip * self.u_tip));
         let v0_2 = self.v0 * self.v0;
-        let induced = self.pi_w * ((1.0 + v2 * v2 / (4.0 * v0_2 * v0_2)).sqrt() - v2 / (2.0 * v0_2)).sqrt();
+        let induced =
+            self.pi_w * ((1.0 + v2 * v2 / (4.0 * v0_2 * v0_2)).sqrt() - v2 / (2.0 * v0_2)).sqrt();
         let parasite = 0.5 * self.d0 * self.rho * self.solidity * self.disc_area * v2 * v;
         blade + induced + parasite
     }
@@ -74,7 +75,11 @@ pub struct FlightEnergy {
 impl FlightEnergy {
     /// Energy bookkeeping for flights at `speed_mps` under `model`.
     pub fn new(model: &PowerModel, speed_mps: f64) -> FlightEnergy {
-        FlightEnergy { speed_mps, cruise_power_w: model.power_w(speed_mps), hover_power_w: model.hover_power_w() }
+        FlightEnergy {
+            speed_mps,
+            cruise_power_w: model.power_w(speed_mps),
+            hover_power_w: model.hover_power_w(),
+        }
     }
 
     /// Energy of a straight leg of `distance_m` flown at cruise speed (∫P dt with constant v;
@@ -104,12 +109,23 @@ mod tests {
     #[test]
     fn power_curve_has_the_rotary_wing_bathtub_shape() {
         let m = PowerModel::zeng_table1();
-        let (p0, p10, p20, p30) = (m.power_w(0.0), m.power_w(10.0), m.power_w(20.0), m.power_w(30.0));
+        let (p0, p10, p20, p30) = (
+            m.power_w(0.0),
+            m.power_w(10.0),
+            m.power_w(20.0),
+            m.power_w(30.0),
+        );
         assert!(p10 < p0, "induced power falls with speed first");
-        assert!(p30 > p20 && p20 > p10, "then parasite and profile power dominate");
+        assert!(
+            p30 > p20 && p20 > p10,
+            "then parasite and profile power dominate"
+        );
         // Zeng et al. Fig. 3: about 160 W at 20 m/s for these parameters (hand-evaluated form).
         let by_hand = 79.86 * (1.0 + 3.0 * 400.0 / 14400.0)
-            + 88.63 * ((1.0 + 160000.0 / (4.0 * 4.03f64.powi(4))).sqrt() - 400.0 / (2.0 * 4.03f64.powi(2))).sqrt()
+            + 88.63
+                * ((1.0 + 160000.0 / (4.0 * 4.03f64.powi(4))).sqrt()
+                    - 400.0 / (2.0 * 4.03f64.powi(2)))
+                .sqrt()
             + 0.5 * 0.6 * 1.225 * 0.05 * 0.503 * 8000.0;
         assert!((p20 - by_hand).abs() < 0.05, "{p20} vs {by_hand}");
     }

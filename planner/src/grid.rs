@@ -85,7 +85,11 @@ impl AreaSpec {
             if value.is_finite() && value > 0.0 {
                 Ok(())
             } else {
-                Err(GridError::InvalidParameter { name, value, reason: "must be a positive finite number" })
+                Err(GridError::InvalidParameter {
+                    name,
+                    value,
+                    reason: "must be a positive finite number",
+                })
             }
         };
         positive("width_m", self.width_m)?;
@@ -93,12 +97,20 @@ impl AreaSpec {
         positive("altitude_m", self.altitude_m)?;
         for (name, fov) in [("fov_x_deg", self.fov_x_deg), ("fov_y_deg", self.fov_y_deg)] {
             if !(fov > 0.0 && fov < 180.0) {
-                return Err(GridError::InvalidParameter { name, value: fov, reason: "must lie in (0, 180) degrees" });
+                return Err(GridError::InvalidParameter {
+                    name,
+                    value: fov,
+                    reason: "must lie in (0, 180) degrees",
+                });
             }
         }
         for (name, r) in [("overlap_x", self.overlap_x), ("overlap_y", self.overlap_y)] {
             if !(0.0..1.0).contains(&r) {
-                return Err(GridError::InvalidParameter { name, value: r, reason: "must lie in [0, 1)" });
+                return Err(GridError::InvalidParameter {
+                    name,
+                    value: r,
+                    reason: "must lie in [0, 1)",
+                });
             }
         }
         let (w, l) = self.footprint_m();
@@ -106,7 +118,13 @@ impl AreaSpec {
         let cell_h = l * (1.0 - self.overlap_y);
         let cols = (self.width_m / cell_w).ceil().max(1.0) as usize;
         let rows = (self.height_m / cell_h).ceil().max(1.0) as usize;
-        Ok(Grid { cols, rows, cell_w, cell_h, origin: self.origin })
+        Ok(Grid {
+            cols,
+            rows,
+            cell_w,
+            cell_h,
+            origin: self.origin,
+        })
     }
 }
 
@@ -114,7 +132,13 @@ impl Grid {
     /// A grid of `cols × rows` cells of the given size, without geographic anchor.
     pub fn new(cols: usize, rows: usize, cell_w: f64, cell_h: f64) -> Self {
         assert!(cols > 0 && rows > 0, "a grid needs at least one cell");
-        Grid { cols, rows, cell_w, cell_h, origin: None }
+        Grid {
+            cols,
+            rows,
+            cell_w,
+            cell_h,
+            origin: None,
+        }
     }
 
     /// Number of cells M.
@@ -143,7 +167,10 @@ impl Grid {
     #[inline]
     pub fn centre(&self, cell: CellId) -> (f64, f64) {
         let (c, r) = self.col_row(cell);
-        ((c as f64 + 0.5) * self.cell_w, (r as f64 + 0.5) * self.cell_h)
+        (
+            (c as f64 + 0.5) * self.cell_w,
+            (r as f64 + 0.5) * self.cell_h,
+        )
     }
 
     /// Straight-line distance between two waypoints, metres.
@@ -195,8 +222,16 @@ impl Grid {
 }
 
 /// The eight king-move offsets, in a fixed order so that ties break deterministically.
-pub const NEIGHBOUR_OFFSETS: [(isize, isize); 8] =
-    [(1, 0), (1, 1), (0, 1), (-1, 1), (-1, 0), (-1, -1), (0, -1), (1, -1)];
+pub const NEIGHBOUR_OFFSETS: [(isize, isize); 8] = [
+    (1, 0),
+    (1, 1),
+    (0, 1),
+    (-1, 1),
+    (-1, 0),
+    (-1, -1),
+    (0, -1),
+    (1, -1),
+];
 
 #[cfg(test)]
 mod tests {
@@ -253,7 +288,10 @@ mod tests {
     fn geographic_export_moves_north_and_east() {
         let mut g = Grid::new(2, 2, 10.0, 10.0);
         assert!(g.to_geo(0.0, 0.0).is_none());
-        g.origin = Some(GeoOrigin { lat_deg: 42.39, lon_deg: -72.53 });
+        g.origin = Some(GeoOrigin {
+            lat_deg: 42.39,
+            lon_deg: -72.53,
+        });
         let (lat, lon) = g.to_geo(1000.0, 1000.0).unwrap();
         assert!((lat - 42.39 - 0.008993).abs() < 1e-5, "{lat}");
         assert!(lon > -72.53 && lon < -72.51, "{lon}");

@@ -11,5 +11,7 @@ pub mod belief;
 pub mod energy;
 pub mod grid;
 pub mod planners;
+pub mod plot;
 pub mod prior;
 pub mod sim;
+pub mod study;

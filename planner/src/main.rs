@@ -1,1 +1,374 @@
-fn main() {}
+//! `planner` command: the paper's simulation study (`planner bench`).
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use planner::planners::PlannerKind;
+use planner::plot;
+use planner::study::{self, PlannerSummary, Scenario, ScenarioRun};
+use serde_json::{Value, json};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+#[derive(Parser)]
+#[command(
+    name = "planner",
+    about = "Search planners of the drone and the paper's simulation study"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Monte Carlo study: mean time to find and energy per planner, beside the paper's tables.
+    Bench(BenchArgs),
+}
+
+#[derive(Parser)]
+struct BenchArgs {
+    /// Missions per scenario.
+    #[arg(long, default_value_t = 1000)]
+    missions: usize,
+    /// Seed of the study; the same seed gives the same figures on any machine.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Scenario to run (repeatable): paper-gmm, paper-gu. Default: both.
+    #[arg(long = "scenario")]
+    scenarios: Vec<String>,
+    /// Planner to run (repeatable): naive, zigzag, windowing. Default: all.
+    #[arg(long = "planner")]
+    planners: Vec<String>,
+    /// Window W of the paper's windowing planner.
+    #[arg(long, default_value_t = 3)]
+    window: usize,
+    /// Write every figure and parameter as one JSON object to this file.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Write PNG figures into this folder.
+    #[arg(long)]
+    plot: Option<PathBuf>,
+    /// Also sweep the window W and the cell count M (paper's W/M figure).
+    #[arg(long)]
+    sweep: bool,
+    /// Missions per point of the sweep.
+    #[arg(long, default_value_t = 200)]
+    sweep_missions: usize,
+}
+
+fn main() -> Result<()> {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Bench(args) => bench(args),
+    }
+}
+
+fn progress(len: usize, label: &str) -> ProgressBar {
+    let bar = ProgressBar::new(len as u64);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{msg:>12} [{bar:40}] {pos}/{len} missions, {per_sec}, eta {eta}",
+        )
+        .expect("static template")
+        .progress_chars("=> "),
+    );
+    bar.set_message(label.to_owned());
+    bar
+}
+
+fn run_with_progress(
+    scenario: &Scenario,
+    planners: &[PlannerKind],
+    missions: usize,
+    seed: u64,
+) -> Result<(ScenarioRun, f64)> {
+    let bar = progress(missions, &scenario.name);
+    let started = Instant::now();
+    let run = study::run_scenario(scenario, planners, missions, seed, &|| bar.inc(1))
+        .with_context(|| format!("scenario {}", scenario.name))?;
+    let secs = started.elapsed().as_secs_f64();
+    bar.finish_and_clear();
+    Ok((run, secs))
+}
+
+fn bench(args: BenchArgs) -> Result<()> {
+    if args.missions == 0 {
+        bail!("--missions must be at least 1");
+    }
+    let names = if args.scenarios.is_empty() {
+        vec!["paper-gmm".to_owned(), "paper-gu".to_owned()]
+    } else {
+        args.scenarios.clone()
+    };
+    let scenarios = names
+        .iter()
+        .map(|n| Scenario::by_name(n))
+        .collect::<Result<Vec<_>, _>>()?;
+    let all = vec![
+        PlannerKind::Naive,
+        PlannerKind::Zigzag,
+        PlannerKind::Windowing { w: args.window },
+    ];
+    let planners: Vec<PlannerKind> = if args.planners.is_empty() {
+        all
+    } else {
+        args.planners
+            .iter()
+            .map(|name| {
+                all.iter()
+                    .find(|k| k.name().split("-w").next() == Some(name.as_str()))
+                    .cloned()
+                    .with_context(|| {
+                        let known: Vec<String> = all
+                            .iter()
+                            .map(|k| k.name().split("-w").next().unwrap_or_default().to_owned())
+                            .collect();
+                        format!("unknown planner `{name}` (known: {})", known.join(", "))
+                    })
+            })
+            .collect::<Result<_>>()?
+    };
+    if let Some(dir) = &args.plot {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("creating plot folder {}", dir.display()))?;
+    }
+
+    let mut json_scenarios = serde_json::Map::new();
+    for scenario in &scenarios {
+        let grid = scenario.grid()?;
+        let (run, secs) = run_with_progress(scenario, &planners, args.missions, args.seed)?;
+        let summaries: Vec<PlannerSummary> = run
+            .outcomes
+            .iter()
+            .map(|o| PlannerSummary::from_outcomes(o))
+            .collect();
+        print_table(
+            scenario,
+            &grid,
+            &run.planners,
+            &summaries,
+            args.missions,
+            secs,
+        );
+        let mut planners_json = serde_json::Map::new();
+        for (kind, summary) in run.planners.iter().zip(&summaries) {
+            planners_json.insert(kind.name(), serde_json::to_value(summary)?);
+        }
+        json_scenarios.insert(
+            scenario.name.clone(),
+            json!({
+                "parameters": scenario,
+                "grid": { "cols": grid.cols, "rows": grid.rows, "cells": grid.len(), "cell_w_m": grid.cell_w, "cell_h_m": grid.cell_h },
+                "planners": planners_json,
+                "paper": scenario.paper,
+                "wall_s": secs,
+                "missions_per_s": args.missions as f64 / secs,
+            }),
+        );
+        if let Some(dir) = &args.plot {
+            write_plots(dir, scenario, &grid, &run, args.seed)?;
+        }
+    }
+
+    let sweep_json = if args.sweep {
+        Some(sweep(&args, &scenarios)?)
+    } else {
+        None
+    };
+    if let Some(path) = &args.json {
+        let doc = json!({
+            "seed": args.seed,
+            "missions": args.missions,
+            "window": args.window,
+            "scenarios": json_scenarios,
+            "sweep": sweep_json,
+        });
+        std::fs::write(path, serde_json::to_string_pretty(&doc)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+        eprintln!("wrote {}", path.display());
+    }
+    Ok(())
+}
+
+fn print_table(
+    scenario: &Scenario,
+    grid: &planner::grid::Grid,
+    planners: &[PlannerKind],
+    summaries: &[PlannerSummary],
+    missions: usize,
+    secs: f64,
+) {
+    println!(
+        "\n== {} : {} x {} = {} cells of {:.1} x {:.1} m, {} missions, {:.2} s ({:.0} missions/s)",
+        scenario.name,
+        grid.cols,
+        grid.rows,
+        grid.len(),
+        grid.cell_w,
+        grid.cell_h,
+        missions,
+        secs,
+        missions as f64 / secs
+    );
+    println!(
+        "   e_d {} e_f {} delta_f {} s, v {} m/s, hover {} s, H {} m, time limit {} s, energy budget {} kJ",
+        scenario.sensor.e_d,
+        scenario.sensor.e_f,
+        scenario.false_alarm_delay_s,
+        scenario.kinematics.speed_mps,
+        scenario.kinematics.hover_s,
+        scenario.area.altitude_m,
+        scenario.time_limit_s,
+        scenario.energy_budget_j / 1e3
+    );
+    let zigzag = planners
+        .iter()
+        .position(|p| *p == PlannerKind::Zigzag)
+        .map(|i| summaries[i].mean_time_s);
+    let paper_row = |name: &str| {
+        let base = name.split("-w").next().unwrap_or(name);
+        scenario
+            .paper
+            .as_ref()
+            .and_then(|p| p.rows.iter().find(|r| r.0 == base).cloned())
+    };
+    let paper_zigzag = paper_row("zigzag").map(|r| r.1);
+    println!(
+        "   {:<16} {:>11} {:>9} {:>9} {:>9} {:>10} {:>9} {:>7} {:>7} {:>9}",
+        "planner",
+        "mean time s",
+        "paper s",
+        "/zigzag",
+        "paper /z",
+        "energy kJ",
+        "paper kJ",
+        "found",
+        "limit",
+        "median s"
+    );
+    for (kind, s) in planners.iter().zip(summaries) {
+        let paper = paper_row(&kind.name());
+        let fmt_opt =
+            |v: Option<f64>, prec: usize| v.map_or("-".to_owned(), |v| format!("{v:.prec$}"));
+        println!(
+            "   {:<16} {:>11.0} {:>9} {:>9} {:>9} {:>10.0} {:>9} {:>6.1}% {:>7} {:>9.0}",
+            kind.name(),
+            s.mean_time_s,
+            fmt_opt(paper.as_ref().map(|r| r.1), 0),
+            fmt_opt(zigzag.map(|z| s.mean_time_s / z), 3),
+            fmt_opt(
+                paper.as_ref().and_then(|r| paper_zigzag.map(|z| r.1 / z)),
+                3
+            ),
+            s.mean_energy_kj,
+            fmt_opt(paper.as_ref().map(|r| r.2), 0),
+            100.0 * s.found_rate,
+            s.hit_time_limit + s.hit_energy_budget,
+            s.median_time_s,
+        );
+    }
+}
+
+fn write_plots(
+    dir: &Path,
+    scenario: &Scenario,
+    grid: &planner::grid::Grid,
+    run: &ScenarioRun,
+    seed: u64,
+) -> Result<()> {
+    let series: Vec<(String, Vec<_>)> = run
+        .planners
+        .iter()
+        .map(|p| p.name())
+        .zip(run.outcomes.iter().cloned())
+        .collect();
+    let file = dir.join(format!("{}-finished.png", scenario.name));
+    plot::finished_vs_time(
+        &file,
+        &format!("{}: missions finished against time", scenario.name),
+        &series,
+    )?;
+    let draw = study::draw_mission(scenario, grid, seed, 0)?;
+    for kind in &run.planners {
+        let mut path = Vec::new();
+        let outcome = study::fly(scenario, grid, &draw, kind, Some(&mut path));
+        let file = dir.join(format!("{}-path-{}.png", scenario.name, kind.name()));
+        let title = format!(
+            "{} mission 0, {}: {} looks{}",
+            scenario.name,
+            kind.name(),
+            outcome.looks,
+            if outcome.found() {
+                format!(", found at {:.0} s", outcome.time_s)
+            } else {
+                ", not found".into()
+            }
+        );
+        plot::path_over_prior(
+            &file,
+            &title,
+            grid,
+            draw.prior.probabilities(),
+            &path,
+            draw.target,
+            400,
+        )?;
+    }
+    eprintln!("wrote plots for {} into {}", scenario.name, dir.display());
+    Ok(())
+}
+
+/// The paper's W/M figure: windowing-to-Zigzag time ratio over W for several cell counts M,
+/// changing M through the altitude (the footprint) on the `paper-gmm` scenario.
+fn sweep(args: &BenchArgs, scenarios: &[Scenario]) -> Result<Value> {
+    let base = scenarios
+        .iter()
+        .find(|s| s.name == "paper-gmm")
+        .cloned()
+        .map_or_else(|| Scenario::by_name("paper-gmm"), Ok)?;
+    let windows = [1usize, 2, 3, 4, 5, 6, 8];
+    let mut lines = Vec::new();
+    let mut rows = Vec::new();
+    println!(
+        "\n== sweep of W and M on paper-gmm ({} missions per point): windowing / zigzag mean time",
+        args.sweep_missions
+    );
+    for altitude in [50.0, 35.0, 25.0] {
+        let mut scenario = base.clone();
+        scenario.area.altitude_m = altitude;
+        let grid = scenario.grid()?;
+        let mut planners = vec![PlannerKind::Zigzag];
+        planners.extend(windows.iter().map(|&w| PlannerKind::Windowing { w }));
+        let (run, _) = run_with_progress(&scenario, &planners, args.sweep_missions, args.seed)?;
+        let summaries: Vec<PlannerSummary> = run
+            .outcomes
+            .iter()
+            .map(|o| PlannerSummary::from_outcomes(o))
+            .collect();
+        let zigzag = summaries[0].mean_time_s;
+        let points: Vec<(usize, f64)> = windows
+            .iter()
+            .zip(&summaries[1..])
+            .map(|(&w, s)| (w, s.mean_time_s / zigzag))
+            .collect();
+        println!(
+            "   H {:>4} m, M {:>5}: {}",
+            altitude,
+            grid.len(),
+            points
+                .iter()
+                .map(|(w, r)| format!("W{w} {r:.3}"))
+                .collect::<Vec<_>>()
+                .join("  ")
+        );
+        for ((w, ratio), s) in points.iter().zip(&summaries[1..]) {
+            rows.push(json!({ "altitude_m": altitude, "cells": grid.len(), "w": w, "ratio_to_zigzag": ratio, "mean_time_s": s.mean_time_s, "found_rate": s.found_rate, "zigzag_mean_time_s": zigzag }));
+        }
+        lines.push((grid.len(), points));
+    }
+    if let Some(dir) = &args.plot {
+        plot::sweep(&dir.join("sweep-w-m.png"), &lines)?;
+    }
+    Ok(Value::Array(rows))
+}

@@ -74,7 +74,8 @@ impl Gaussian2 {
         let zy = (y - self.mean_y) / self.sigma_y;
         let one_minus_rho2 = 1.0 - self.rho * self.rho;
         let q = (zx * zx - 2.0 * self.rho * zx * zy + zy * zy) / one_minus_rho2;
-        (-0.5 * q).exp() / (2.0 * std::f64::consts::PI * self.sigma_x * self.sigma_y * one_minus_rho2.sqrt())
+        (-0.5 * q).exp()
+            / (2.0 * std::f64::consts::PI * self.sigma_x * self.sigma_y * one_minus_rho2.sqrt())
     }
 }
 
@@ -120,7 +121,10 @@ impl MixtureDraw {
                 weight: rng.gen_range(0.5..1.5),
             })
             .collect();
-        MixtureSpec { components, uniform_weight: self.uniform_weight }
+        MixtureSpec {
+            components,
+            uniform_weight: self.uniform_weight,
+        }
     }
 }
 
@@ -132,7 +136,11 @@ pub struct Prior {
 
 impl Prior {
     /// Normalises non-negative weights, one per cell; `source_name` names them in errors.
-    pub fn from_weights(grid: &Grid, weights: Vec<f64>, source_name: &str) -> Result<Prior, PriorError> {
+    pub fn from_weights(
+        grid: &Grid,
+        weights: Vec<f64>,
+        source_name: &str,
+    ) -> Result<Prior, PriorError> {
         if weights.len() != grid.len() {
             return Err(PriorError::WrongSize {
                 source_name: source_name.to_owned(),
@@ -140,7 +148,11 @@ impl Prior {
                 found: weights.len(),
             });
         }
-        if let Some((cell, &value)) = weights.iter().enumerate().find(|(_, v)| !(v.is_finite() && **v >= 0.0)) {
+        if let Some((cell, &value)) = weights
+            .iter()
+            .enumerate()
+            .find(|(_, v)| !(v.is_finite() && **v >= 0.0))
+        {
             let (c, r) = grid.col_row(cell);
             return Err(PriorError::BadValue {
                 source_name: source_name.to_owned(),
@@ -150,7 +162,9 @@ impl Prior {
         }
         let total: f64 = weights.iter().sum();
         if total <= 0.0 {
-            return Err(PriorError::AllZero { source_name: source_name.to_owned() });
+            return Err(PriorError::AllZero {
+                source_name: source_name.to_owned(),
+            });
         }
         if !total.is_finite() {
             return Err(PriorError::BadValue {
@@ -159,25 +173,38 @@ impl Prior {
                 value: total,
             });
         }
-        Ok(Prior { probabilities: weights.into_iter().map(|w| w / total).collect() })
+        Ok(Prior {
+            probabilities: weights.into_iter().map(|w| w / total).collect(),
+        })
     }
 
     /// The uniform prior p_i = 1/M, the paper's choice when nothing is known.
     pub fn uniform(grid: &Grid) -> Prior {
-        Prior { probabilities: vec![1.0 / grid.len() as f64; grid.len()] }
+        Prior {
+            probabilities: vec![1.0 / grid.len() as f64; grid.len()],
+        }
     }
 
     /// A (Gaussian–uniform) mixture evaluated at the cell centres.
     pub fn mixture(grid: &Grid, spec: &MixtureSpec) -> Result<Prior, PriorError> {
         if !(0.0..=1.0).contains(&spec.uniform_weight) {
-            return Err(PriorError::BadMixture(format!("uniform weight {} is not in [0, 1]", spec.uniform_weight)));
+            return Err(PriorError::BadMixture(format!(
+                "uniform weight {} is not in [0, 1]",
+                spec.uniform_weight
+            )));
         }
         if spec.components.is_empty() && spec.uniform_weight < 1.0 {
-            return Err(PriorError::BadMixture("no Gaussian component and uniform weight below 1".into()));
+            return Err(PriorError::BadMixture(
+                "no Gaussian component and uniform weight below 1".into(),
+            ));
         }
         for (k, g) in spec.components.iter().enumerate() {
             let ok = g.sigma_x > 0.0 && g.sigma_y > 0.0 && g.rho.abs() < 1.0 && g.weight > 0.0;
-            if !ok || ![g.mean_x, g.mean_y, g.sigma_x, g.sigma_y, g.rho, g.weight].iter().all(|v| v.is_finite()) {
+            if !ok
+                || ![g.mean_x, g.mean_y, g.sigma_x, g.sigma_y, g.rho, g.weight]
+                    .iter()
+                    .all(|v| v.is_finite())
+            {
                 return Err(PriorError::BadMixture(format!(
                     "component {k} needs finite mean, σ > 0, |ρ| < 1 and weight > 0: {g:?}"
                 )));
@@ -188,14 +215,21 @@ impl Prior {
         let gaussian: Vec<f64> = (0..grid.len())
             .map(|cell| {
                 let (x, y) = grid.centre(cell);
-                spec.components.iter().map(|g| g.weight / weight_sum * g.density(x, y)).sum::<f64>() * cell_area
+                spec.components
+                    .iter()
+                    .map(|g| g.weight / weight_sum * g.density(x, y))
+                    .sum::<f64>()
+                    * cell_area
             })
             .collect();
         let gaussian_total: f64 = gaussian.iter().sum();
         let u = spec.uniform_weight;
         let uniform_share = u / grid.len() as f64;
         let weights = if gaussian_total > 0.0 {
-            gaussian.iter().map(|g| (1.0 - u) * g / gaussian_total + uniform_share).collect()
+            gaussian
+                .iter()
+                .map(|g| (1.0 - u) * g / gaussian_total + uniform_share)
+                .collect()
         } else {
             gaussian
         };
@@ -208,8 +242,13 @@ impl Prior {
     /// centre falls in (a raster coarser than the grid) takes the bilinear value at its centre.
     pub fn from_raster_file(grid: &Grid, path: &Path) -> Result<Prior, PriorError> {
         let source_name = path.display().to_string();
-        let unreadable = |reason: String| PriorError::Unreadable { path: path.to_owned(), reason };
-        let is_csv = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("csv"));
+        let unreadable = |reason: String| PriorError::Unreadable {
+            path: path.to_owned(),
+            reason,
+        };
+        let is_csv = path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("csv"));
         let raster = if is_csv {
             let text = std::fs::read_to_string(path).map_err(|e| unreadable(e.to_string()))?;
             Raster::parse_csv(&text, &source_name)?
@@ -217,7 +256,11 @@ impl Prior {
             let img = image::open(path).map_err(|e| unreadable(e.to_string()))?;
             let gray = img.to_luma16();
             let (w, h) = gray.dimensions();
-            Raster { width: w as usize, height: h as usize, values: gray.pixels().map(|p| p.0[0] as f64).collect() }
+            Raster {
+                width: w as usize,
+                height: h as usize,
+                values: gray.pixels().map(|p| p.0[0] as f64).collect(),
+            }
         };
         raster.resample(grid, &source_name)
     }
@@ -237,7 +280,10 @@ impl Prior {
                 return cell;
             }
         }
-        self.probabilities.iter().rposition(|&p| p > 0.0).unwrap_or(0)
+        self.probabilities
+            .iter()
+            .rposition(|&p| p > 0.0)
+            .unwrap_or(0)
     }
 }
 
@@ -272,7 +318,12 @@ impl Raster {
             for (col, field) in row.iter().enumerate() {
                 let value: f64 = field.trim().parse().map_err(|_| PriorError::Unreadable {
                     path: source_name.into(),
-                    reason: format!("line {}, column {}: `{}` is not a number", line_no + 1, col + 1, field.trim()),
+                    reason: format!(
+                        "line {}, column {}: `{}` is not a number",
+                        line_no + 1,
+                        col + 1,
+                        field.trim()
+                    ),
                 })?;
                 if !(value.is_finite() && value >= 0.0) {
                     return Err(PriorError::BadValue {
@@ -285,8 +336,15 @@ impl Raster {
             }
             height += 1;
         }
-        let width = width.ok_or_else(|| PriorError::Unreadable { path: source_name.into(), reason: "the file holds no values".into() })?;
-        Ok(Raster { width, height, values })
+        let width = width.ok_or_else(|| PriorError::Unreadable {
+            path: source_name.into(),
+            reason: "the file holds no values".into(),
+        })?;
+        Ok(Raster {
+            width,
+            height,
+            values,
+        })
     }
 
     fn at(&self, x: usize, y: usize) -> f64 {
@@ -325,7 +383,8 @@ impl Raster {
                 } else {
                     let (c, r) = grid.col_row(cell);
                     let px = (c as f64 + 0.5) / grid.cols as f64 * self.width as f64;
-                    let py = (grid.rows as f64 - (r as f64 + 0.5)) / grid.rows as f64 * self.height as f64;
+                    let py = (grid.rows as f64 - (r as f64 + 0.5)) / grid.rows as f64
+                        * self.height as f64;
                     self.bilinear(px, py)
                 }
             })
@@ -356,21 +415,43 @@ mod tests {
         assert!(e.contains("cell 5 (column 1, row 1)"), "{e}");
         let mut w = vec![1.0; 12];
         w[0] = -1.0;
-        assert!(matches!(Prior::from_weights(&g, w, "t"), Err(PriorError::BadValue { .. })));
-        assert!(matches!(Prior::from_weights(&g, vec![0.0; 12], "t"), Err(PriorError::AllZero { .. })));
-        assert!(matches!(Prior::from_weights(&g, vec![1.0; 11], "t"), Err(PriorError::WrongSize { expected: 12, found: 11, .. })));
+        assert!(matches!(
+            Prior::from_weights(&g, w, "t"),
+            Err(PriorError::BadValue { .. })
+        ));
+        assert!(matches!(
+            Prior::from_weights(&g, vec![0.0; 12], "t"),
+            Err(PriorError::AllZero { .. })
+        ));
+        assert!(matches!(
+            Prior::from_weights(&g, vec![1.0; 11], "t"),
+            Err(PriorError::WrongSize {
+                expected: 12,
+                found: 11,
+                ..
+            })
+        ));
     }
 
     #[test]
     fn mixture_peaks_at_its_mean_and_uniform_share_is_kept() {
         let g = Grid::new(20, 20, 10.0, 10.0);
         let spec = MixtureSpec {
-            components: vec![Gaussian2 { mean_x: 55.0, mean_y: 145.0, sigma_x: 20.0, sigma_y: 20.0, rho: 0.0, weight: 1.0 }],
+            components: vec![Gaussian2 {
+                mean_x: 55.0,
+                mean_y: 145.0,
+                sigma_x: 20.0,
+                sigma_y: 20.0,
+                rho: 0.0,
+                weight: 1.0,
+            }],
             uniform_weight: 0.5,
         };
         let p = Prior::mixture(&g, &spec).unwrap();
         let probs = p.probabilities();
-        let best = (0..g.len()).max_by(|&a, &b| probs[a].total_cmp(&probs[b])).unwrap();
+        let best = (0..g.len())
+            .max_by(|&a, &b| probs[a].total_cmp(&probs[b]))
+            .unwrap();
         assert_eq!(g.col_row(best), (5, 14));
         let min = probs.iter().cloned().fold(f64::INFINITY, f64::min);
         assert!((min - 0.5 / 400.0).abs() < 1e-6, "uniform floor {min}");
@@ -381,10 +462,20 @@ mod tests {
     fn bad_mixture_is_refused() {
         let g = grid();
         let spec = MixtureSpec {
-            components: vec![Gaussian2 { mean_x: 0.0, mean_y: 0.0, sigma_x: 0.0, sigma_y: 1.0, rho: 0.0, weight: 1.0 }],
+            components: vec![Gaussian2 {
+                mean_x: 0.0,
+                mean_y: 0.0,
+                sigma_x: 0.0,
+                sigma_y: 1.0,
+                rho: 0.0,
+                weight: 1.0,
+            }],
             uniform_weight: 0.0,
         };
-        assert!(matches!(Prior::mixture(&g, &spec), Err(PriorError::BadMixture(_))));
+        assert!(matches!(
+            Prior::mixture(&g, &spec),
+            Err(PriorError::BadMixture(_))
+        ));
     }
 
     #[test]
@@ -420,10 +511,20 @@ mod tests {
         let e = Prior::from_raster_file(&g, &path).unwrap_err().to_string();
         assert!(e.contains("line 1, column 2") && e.contains("`x`"), "{e}");
         std::fs::write(&path, "0,0\n0,0\n").unwrap();
-        assert!(matches!(Prior::from_raster_file(&g, &path), Err(PriorError::AllZero { .. })));
+        assert!(matches!(
+            Prior::from_raster_file(&g, &path),
+            Err(PriorError::AllZero { .. })
+        ));
         std::fs::write(&path, "1,-2\n").unwrap();
-        assert!(Prior::from_raster_file(&g, &path).unwrap_err().to_string().contains("line 1, column 2"));
-        let e = Prior::from_raster_file(&g, &dir.join("missing.png")).unwrap_err().to_string();
+        assert!(
+            Prior::from_raster_file(&g, &path)
+                .unwrap_err()
+                .to_string()
+                .contains("line 1, column 2")
+        );
+        let e = Prior::from_raster_file(&g, &dir.join("missing.png"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("missing.png"), "{e}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
@@ -434,11 +535,17 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("map.png");
         // 8 × 8 image, bright bottom-right quadrant (south-east).
-        let img = image::GrayImage::from_fn(8, 8, |x, y| image::Luma([if x >= 4 && y >= 4 { 200 } else { 0 }]));
+        let img = image::GrayImage::from_fn(8, 8, |x, y| {
+            image::Luma([if x >= 4 && y >= 4 { 200 } else { 0 }])
+        });
         img.save(&path).unwrap();
         let g = Grid::new(2, 2, 1.0, 1.0);
         let p = Prior::from_raster_file(&g, &path).unwrap();
-        assert!((p.probabilities()[g.id(1, 0)] - 1.0).abs() < 1e-12, "{:?}", p.probabilities());
+        assert!(
+            (p.probabilities()[g.id(1, 0)] - 1.0).abs() < 1e-12,
+            "{:?}",
+            p.probabilities()
+        );
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

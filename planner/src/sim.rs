@@ -91,7 +91,11 @@ impl SimSensor {
     #[inline]
     pub fn detects(&self, cell: CellId, visit: u32, target: CellId) -> bool {
         let u = self.uniform(cell, visit);
-        if cell == target { u >= self.truth.e_d } else { u < self.truth.e_f }
+        if cell == target {
+            u >= self.truth.e_d
+        } else {
+            u < self.truth.e_f
+        }
     }
 }
 
@@ -111,9 +115,20 @@ pub fn run_mission(
     let kin = params.kinematics;
     let mut visits = vec![0u32; grid.len()];
     let mut current = start;
-    let mut outcome = MissionOutcome { end: MissionEnd::TimeLimit, time_s: 0.0, energy_j: 0.0, looks: 0, false_alarms: 0 };
+    let mut outcome = MissionOutcome {
+        end: MissionEnd::TimeLimit,
+        time_s: 0.0,
+        energy_j: 0.0,
+        looks: 0,
+        false_alarms: 0,
+    };
     loop {
-        let next = planner.next_cell(&SearchState { grid, belief, current, kinematics: kin });
+        let next = planner.next_cell(&SearchState {
+            grid,
+            belief,
+            current,
+            kinematics: kin,
+        });
         let distance = grid.distance(current, next);
         outcome.time_s += distance / kin.speed_mps + kin.hover_s;
         outcome.energy_j += params.energy.cruise_j(distance) + params.energy.hover_j(kin.hover_s);

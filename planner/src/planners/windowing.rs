@@ -24,7 +24,13 @@
 //!   W of them. Outside it the drone is in transit: only neighbours that bring it closer (in
 //!   cells) to the chosen region are candidates, so it arrives in at most the region distance
 //!   steps. Photos are taken and the map is updated on every step, in transit too.
-//! * Inside the region, candidates and runs are clipped to the region.
+//! * Inside the region, candidates and runs are clipped to the region. When no run holds as
+//!   much probability as the region's most probable cell (all runs from here start on searched
+//!   cells), the drone steps towards that cell instead, choosing among the neighbours that bring
+//!   it closer by the same score. Any cell of a W×W region is at most W−1 king moves away, so
+//!   each stay of W looks reaches the region's best cell. Without this rule the drone entered a
+//!   region at the same cell every time, spent its W looks on the same searched cells and
+//!   shuttled between two regions forever (seen on `paper-gmm`, mission 155 of seed 1).
 //! * With no candidate (a 1×1 region), the drone looks at the current cell again.
 //!
 //! Every region decision is thus followed by W looks inside the chosen region, each lowering its
@@ -33,6 +39,13 @@
 use super::{Planner, SearchState};
 use crate::belief::{Belief, RegionId, RegionLayout};
 use crate::grid::{CellId, Grid, NEIGHBOUR_OFFSETS};
+
+/// King moves (Chebyshev distance in cells) between two cells.
+fn king_moves(grid: &Grid, a: CellId, b: CellId) -> usize {
+    let (ac, ar) = grid.col_row(a);
+    let (bc, br) = grid.col_row(b);
+    ac.abs_diff(bc).max(ar.abs_diff(br))
+}
 
 /// The windowing planner with window W.
 pub struct Windowing {
@@ -46,7 +59,12 @@ impl Windowing {
     /// A windowing planner on `grid` with window `w` (W ≥ 1; W larger than the grid gives one
     /// region and pure cell-level planning).
     pub fn new(grid: &Grid, w: usize) -> Windowing {
-        Windowing { w: w.max(1), layout: RegionLayout::new(grid, w), target: None, looks_in_target: 0 }
+        Windowing {
+            w: w.max(1),
+            layout: RegionLayout::new(grid, w),
+            target: None,
+            looks_in_target: 0,
+        }
     }
 
     fn region_distance(&self, grid: &Grid, a: RegionId, b: RegionId) -> f64 {
@@ -59,7 +77,13 @@ impl Windowing {
     fn choose_region(&self, grid: &Grid, belief: &Belief, current: CellId) -> RegionId {
         let layout = &self.layout;
         let rc = layout.region_of(current);
-        let r_max = (0..layout.len()).fold(0, |best, r| if belief.region_p(r) > belief.region_p(best) { r } else { best });
+        let r_max = (0..layout.len()).fold(0, |best, r| {
+            if belief.region_p(r) > belief.region_p(best) {
+                r
+            } else {
+                best
+            }
+        });
         if r_max == rc {
             return rc;
         }
@@ -87,20 +111,37 @@ impl Windowing {
             return r_p;
         }
         let mass_ratio = belief.region_p(r_max) / p_local;
-        let distance_ratio = self.region_distance(grid, rc, r_max) / self.region_distance(grid, rc, r_local);
-        if mass_ratio > distance_ratio { r_p } else { r_local }
+        let distance_ratio =
+            self.region_distance(grid, rc, r_max) / self.region_distance(grid, rc, r_local);
+        if mass_ratio > distance_ratio {
+            r_p
+        } else {
+            r_local
+        }
     }
 
     /// Cells between the current cell and the nearest cell of `region`, in king moves.
     fn cells_to_region(&self, grid: &Grid, cell: CellId, region: RegionId) -> usize {
         let ((c0, c1), (r0, r1)) = self.layout.cell_bounds(region, grid);
         let (c, r) = grid.col_row(cell);
-        let gap = |v: usize, lo: usize, hi: usize| if v < lo { lo - v } else { v.saturating_sub(hi - 1) };
+        let gap = |v: usize, lo: usize, hi: usize| {
+            if v < lo {
+                lo - v
+            } else {
+                v.saturating_sub(hi - 1)
+            }
+        };
         gap(c, c0, c1).max(gap(r, r0, r1))
     }
 
     /// Eq. `minimizeT` for the run starting at `first` in direction `(dc, dr)`.
-    fn run_score(&self, state: &SearchState<'_>, first: CellId, dir: (isize, isize), within: Option<RegionId>) -> f64 {
+    fn run_score(
+        &self,
+        state: &SearchState<'_>,
+        first: CellId,
+        dir: (isize, isize),
+        within: Option<RegionId>,
+    ) -> (f64, f64) {
         let grid = state.grid;
         let kin = state.kinematics;
         let step_s = kin.travel_s(grid, state.current, first);
@@ -125,7 +166,24 @@ impl Windowing {
         }
         let m = grid.len() as f64;
         let tau = kin.min_look_s(grid);
-        score + (m - self.w as f64).max(0.0) * tau * (1.0 - mass).max(0.0)
+        let score = score + (m - self.w as f64).max(0.0) * tau * (1.0 - mass).max(0.0);
+        (score, mass)
+    }
+
+    /// The most probable cell of `region` (ties to the lowest index) and its probability.
+    fn best_cell_in(&self, grid: &Grid, belief: &Belief, region: RegionId) -> (CellId, f64) {
+        let ((c0, c1), (r0, r1)) = self.layout.cell_bounds(region, grid);
+        let mut best = (grid.id(c0, r0), -1.0);
+        for r in r0..r1 {
+            for c in c0..c1 {
+                let cell = grid.id(c, r);
+                let p = belief.p(cell);
+                if p > best.1 {
+                    best = (cell, p);
+                }
+            }
+        }
+        best
     }
 }
 
@@ -148,9 +206,14 @@ impl Planner for Windowing {
         };
         let in_target = self.layout.region_of(current) == target;
         let distance_now = self.cells_to_region(grid, current, target);
-        let mut best: Option<(f64, CellId)> = None;
+        // Candidates: (score, cell, run mass, king moves from the cell to the seek cell).
+        let mut candidates = [(0.0, 0, 0.0, 0); 8];
+        let mut count = 0;
+        let (seek, seek_p) = self.best_cell_in(grid, state.belief, target);
         for &(dc, dr) in &NEIGHBOUR_OFFSETS {
-            let Some(a) = grid.offset(current, dc, dr) else { continue };
+            let Some(a) = grid.offset(current, dc, dr) else {
+                continue;
+            };
             let allowed = if in_target {
                 self.layout.region_of(a) == target
             } else {
@@ -159,10 +222,28 @@ impl Planner for Windowing {
             if !allowed {
                 continue;
             }
-            let score = self.run_score(state, a, (dc, dr), in_target.then_some(target));
-            if best.is_none_or(|(s, _)| score < s) {
-                best = Some((score, a));
-            }
+            let (score, mass) = self.run_score(state, a, (dc, dr), in_target.then_some(target));
+            candidates[count] = (score, a, mass, king_moves(grid, a, seek));
+            count += 1;
+        }
+        let lowest = |c: &mut dyn Iterator<Item = &(f64, CellId, f64, usize)>| {
+            c.fold(
+                None,
+                |best: Option<(f64, CellId)>, &(s, a, _, _)| match best {
+                    Some((bs, _)) if bs <= s => best,
+                    _ => Some((s, a)),
+                },
+            )
+        };
+        let candidates = &candidates[..count];
+        let mut best = lowest(&mut candidates.iter());
+        let best_mass = best
+            .and_then(|(_, a)| candidates.iter().find(|c| c.1 == a))
+            .map_or(0.0, |c| c.2);
+        if in_target && current != seek && best_mass < seek_p {
+            // No run holds as much as the region's best cell: step towards that cell.
+            let here = king_moves(grid, current, seek);
+            best = lowest(&mut candidates.iter().filter(|c| c.3 < here)).or(best);
         }
         let next = best.map_or(current, |(_, a)| a);
         if self.layout.region_of(next) == target {
@@ -180,7 +261,10 @@ mod tests {
     use crate::prior::Prior;
 
     fn kin() -> Kinematics {
-        Kinematics { speed_mps: 20.0, hover_s: 3.0 }
+        Kinematics {
+            speed_mps: 20.0,
+            hover_s: 3.0,
+        }
     }
 
     #[test]
@@ -195,16 +279,27 @@ mod tests {
         let mut current = grid.id(0, 0);
         let mut visited = Vec::new();
         for _ in 0..16 {
-            current = planner.next_cell(&SearchState { grid: &grid, belief: &belief, current, kinematics: kin() });
+            current = planner.next_cell(&SearchState {
+                grid: &grid,
+                belief: &belief,
+                current,
+                kinematics: kin(),
+            });
             belief.observe_nothing(current);
             visited.push(current);
         }
-        assert!(visited.contains(&grid.id(10, 10)) && visited.contains(&grid.id(11, 10)), "{visited:?}");
+        assert!(
+            visited.contains(&grid.id(10, 10)) && visited.contains(&grid.id(11, 10)),
+            "{visited:?}"
+        );
         // Every step is a king move: the path is flyable.
         let mut prev = grid.id(0, 0);
         for &c in &visited {
             let (a, b) = (grid.col_row(prev), grid.col_row(c));
-            assert!(a.0.abs_diff(b.0) <= 1 && a.1.abs_diff(b.1) <= 1, "{a:?} -> {b:?}");
+            assert!(
+                a.0.abs_diff(b.0) <= 1 && a.1.abs_diff(b.1) <= 1,
+                "{a:?} -> {b:?}"
+            );
             prev = c;
         }
     }
@@ -215,7 +310,12 @@ mod tests {
         let prior = Prior::uniform(&grid);
         let belief = Belief::new(&grid, &prior, SensorModel::new(0.1, 0.0).unwrap(), 10);
         let mut planner = Windowing::new(&grid, 10);
-        let next = planner.next_cell(&SearchState { grid: &grid, belief: &belief, current: 0, kinematics: kin() });
+        let next = planner.next_cell(&SearchState {
+            grid: &grid,
+            belief: &belief,
+            current: 0,
+            kinematics: kin(),
+        });
         assert!(next != 0 && next < grid.len());
     }
 
@@ -225,6 +325,14 @@ mod tests {
         let prior = Prior::uniform(&grid);
         let belief = Belief::new(&grid, &prior, SensorModel::new(0.1, 0.0).unwrap(), 1);
         let mut planner = Windowing::new(&grid, 1);
-        assert_eq!(planner.next_cell(&SearchState { grid: &grid, belief: &belief, current: 0, kinematics: kin() }), 0);
+        assert_eq!(
+            planner.next_cell(&SearchState {
+                grid: &grid,
+                belief: &belief,
+                current: 0,
+                kinematics: kin()
+            }),
+            0
+        );
     }
 }

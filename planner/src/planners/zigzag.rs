@@ -18,14 +18,24 @@ impl Zigzag {
     /// A sweep starting at the corner nearest to `start`.
     pub fn new(grid: &Grid, start: CellId) -> Zigzag {
         let (c, r) = grid.col_row(start);
-        Zigzag { cols: grid.cols, rows: grid.rows, mirror_x: 2 * c >= grid.cols, mirror_y: 2 * r >= grid.rows, step: 0 }
+        Zigzag {
+            cols: grid.cols,
+            rows: grid.rows,
+            mirror_x: 2 * c >= grid.cols,
+            mirror_y: 2 * r >= grid.rows,
+            step: 0,
+        }
     }
 
     /// The k-th cell of the forward sweep.
     fn forward(&self, k: usize) -> (usize, usize) {
         let row = k / self.cols;
         let along = k % self.cols;
-        let col = if row % 2 == 0 { along } else { self.cols - 1 - along };
+        let col = if row % 2 == 0 {
+            along
+        } else {
+            self.cols - 1 - along
+        };
         (col, row)
     }
 }

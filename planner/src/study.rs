@@ -1,0 +1,397 @@
+//! The Monte Carlo study of the paper's §V: scenarios, parallel missions and their summary.
+//!
+//! Each mission draws its own prior (a seeded random mixture) and a target from it, then flies
+//! every planner on the same prior, target and sensor outcomes (common random numbers). Mission
+//! `i` of a study is seeded from `(seed, scenario name, i)` alone, so results do not depend on the
+//! number of threads or the order in which missions run.
+
+use crate::belief::{Belief, SensorError, SensorModel};
+use crate::energy::{FlightEnergy, PowerModel};
+use crate::grid::{AreaSpec, CellId, Grid, GridError};
+use crate::planners::{Kinematics, PlannerKind};
+use crate::prior::{MixtureDraw, Prior, PriorError};
+use crate::sim::{MissionEnd, MissionOutcome, MissionParams, SimSensor, mix64, run_mission};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// Why a study cannot run.
+#[derive(Debug, Error)]
+pub enum StudyError {
+    /// The area cannot be decomposed.
+    #[error(transparent)]
+    Grid(#[from] GridError),
+    /// A sensor model is invalid.
+    #[error(transparent)]
+    Sensor(#[from] SensorError),
+    /// A prior cannot be built.
+    #[error(transparent)]
+    Prior(#[from] PriorError),
+    /// The scenario name is not known.
+    #[error("unknown scenario `{0}` (known: paper-gmm, paper-gu)")]
+    UnknownScenario(String),
+}
+
+/// Figures the paper reports for a scenario (Tables `timetocomplete` and `energycpnsumption`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PaperFigures {
+    /// (planner name, mean time to find in s, mean energy in kJ).
+    pub rows: Vec<(String, f64, f64)>,
+}
+
+/// Everything that defines a scenario of the study.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Scenario {
+    /// Name used on the command line and in the output.
+    pub name: String,
+    /// Area, altitude and camera.
+    pub area: AreaSpec,
+    /// How each mission's prior is drawn.
+    pub mixture: MixtureDraw,
+    /// Cruise speed and hover time per photo.
+    pub kinematics: Kinematics,
+    /// The detector's true error rates.
+    pub sensor: SensorModel,
+    /// The error rates the planners' belief assumes (equal to `sensor` unless studying
+    /// mis-calibration).
+    pub planner_sensor: SensorModel,
+    /// Delay per false alarm Δ_f, seconds.
+    pub false_alarm_delay_s: f64,
+    /// Time limit of a mission, seconds.
+    pub time_limit_s: f64,
+    /// Energy budget of a mission, joules.
+    pub energy_budget_j: f64,
+    /// The paper's figures for this scenario, when it reports any.
+    pub paper: Option<PaperFigures>,
+}
+
+/// DJI Mavic 2 Zoom at its wide end: 83° diagonal on a 4:3 sensor is 70.6° × 55.9°.
+const MAVIC_FOV_X_DEG: f64 = 70.6;
+/// Vertical field of view of the Mavic 2 Zoom at the wide end, degrees.
+const MAVIC_FOV_Y_DEG: f64 = 55.9;
+
+impl Scenario {
+    /// The paper's simulation (§V): 2 × 2 km, H = 25 m, v = 20 m/s, 3 s hover per photo, 10 %
+    /// overlap, e_d = 0.1, e_f = 0.01, Δ_f = 60 s; a Gaussian mixture of 3 components with σ in
+    /// [100, 300] m per mission. `uniform_weight` = 0 gives `paper-gmm`, 0.5 `paper-gu`. The
+    /// time limit is 200,000 s of flight (about 7 full zigzag passes with false alarms) and the
+    /// energy budget 50 MJ (the paper's figures go up to 2.7 MJ, so battery swaps are assumed; a
+    /// single Mavic battery holds 213 kJ): both only catch runaway missions.
+    pub fn paper(name: &str, uniform_weight: f64, paper: PaperFigures) -> Scenario {
+        Scenario {
+            name: name.into(),
+            area: AreaSpec {
+                width_m: 2000.0,
+                height_m: 2000.0,
+                altitude_m: 25.0,
+                fov_x_deg: MAVIC_FOV_X_DEG,
+                fov_y_deg: MAVIC_FOV_Y_DEG,
+                overlap_x: 0.1,
+                overlap_y: 0.1,
+                origin: None,
+            },
+            mixture: MixtureDraw {
+                components: 3,
+                sigma_min_m: 100.0,
+                sigma_max_m: 300.0,
+                uniform_weight,
+            },
+            kinematics: Kinematics {
+                speed_mps: 20.0,
+                hover_s: 3.0,
+            },
+            sensor: SensorModel {
+                e_d: 0.1,
+                e_f: 0.01,
+            },
+            planner_sensor: SensorModel {
+                e_d: 0.1,
+                e_f: 0.01,
+            },
+            false_alarm_delay_s: 60.0,
+            time_limit_s: 200_000.0,
+            energy_budget_j: 50e6,
+            paper: Some(paper),
+        }
+    }
+
+    /// A named built-in scenario: `paper-gmm` or `paper-gu`.
+    pub fn by_name(name: &str) -> Result<Scenario, StudyError> {
+        let rows = |v: [(&str, f64, f64); 3]| PaperFigures {
+            rows: v.iter().map(|&(n, t, e)| (n.to_owned(), t, e)).collect(),
+        };
+        match name {
+            "paper-gmm" => Ok(Scenario::paper(
+                name,
+                0.0,
+                rows([
+                    ("zigzag", 9800.0, 2487.0),
+                    ("lin-goodrich", 2160.0, 564.0),
+                    ("windowing", 1960.0, 503.0),
+                ]),
+            )),
+            "paper-gu" => Ok(Scenario::paper(
+                name,
+                0.5,
+                rows([
+                    ("zigzag", 10100.0, 2564.0),
+                    ("lin-goodrich", 11110.0, 2706.0),
+                    ("windowing", 8090.0, 2132.0),
+                ]),
+            )),
+            other => Err(StudyError::UnknownScenario(other.to_owned())),
+        }
+    }
+
+    /// The cell grid of the scenario.
+    pub fn grid(&self) -> Result<Grid, StudyError> {
+        Ok(self.area.grid()?)
+    }
+
+    /// Mission parameters shared by every planner.
+    pub fn mission_params(&self) -> MissionParams {
+        MissionParams {
+            kinematics: self.kinematics,
+            false_alarm_delay_s: self.false_alarm_delay_s,
+            time_limit_s: self.time_limit_s,
+            energy_budget_j: self.energy_budget_j,
+            energy: FlightEnergy::new(&PowerModel::zeng_table1(), self.kinematics.speed_mps),
+        }
+    }
+
+    /// Checks the sensor models so that a bad scenario fails before any mission runs.
+    pub fn validate(&self) -> Result<(), StudyError> {
+        SensorModel::new(self.sensor.e_d, self.sensor.e_f)?;
+        SensorModel::new(self.planner_sensor.e_d, self.planner_sensor.e_f)?;
+        self.grid()?;
+        Ok(())
+    }
+}
+
+/// The start cell: the bottom-left corner of the area (paper §V).
+pub fn start_cell(_grid: &Grid) -> CellId {
+    0
+}
+
+/// One mission's draws: its prior, the target and the sensor seed.
+pub struct MissionDraw {
+    /// The prior map the planners are given.
+    pub prior: Prior,
+    /// The cell that holds the target.
+    pub target: CellId,
+    /// Seed of the sensor's common random numbers.
+    pub sensor_seed: u64,
+}
+
+fn name_hash(name: &str) -> u64 {
+    name.bytes().fold(0xcbf2_9ce4_8422_2325, |h, b| {
+        (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
+    })
+}
+
+/// Draws mission `index` of `scenario` for study seed `seed`.
+pub fn draw_mission(
+    scenario: &Scenario,
+    grid: &Grid,
+    seed: u64,
+    index: u64,
+) -> Result<MissionDraw, StudyError> {
+    let mission_seed = mix64(seed ^ mix64(name_hash(&scenario.name) ^ mix64(index)));
+    let mut rng = ChaCha8Rng::seed_from_u64(mission_seed);
+    let spec = scenario.mixture.draw(grid, &mut rng);
+    let prior = Prior::mixture(grid, &spec)?;
+    let target = prior.sample(&mut rng);
+    Ok(MissionDraw {
+        prior,
+        target,
+        sensor_seed: mix64(mission_seed ^ 0x5e45_0a11),
+    })
+}
+
+/// Flies one planner on one drawn mission; `path` receives the photographed cells if given.
+pub fn fly(
+    scenario: &Scenario,
+    grid: &Grid,
+    draw: &MissionDraw,
+    planner: &PlannerKind,
+    path: Option<&mut Vec<CellId>>,
+) -> MissionOutcome {
+    let mut belief = Belief::new(
+        grid,
+        &draw.prior,
+        scenario.planner_sensor,
+        planner.region_w(),
+    );
+    let start = start_cell(grid);
+    let mut p = planner.build(grid, &belief, start, scenario.kinematics);
+    let sensor = SimSensor {
+        truth: scenario.sensor,
+        seed: draw.sensor_seed,
+    };
+    run_mission(
+        grid,
+        &mut belief,
+        p.as_mut(),
+        start,
+        draw.target,
+        sensor,
+        &scenario.mission_params(),
+        path,
+    )
+}
+
+/// Summary of one planner over the missions of a scenario.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PlannerSummary {
+    /// Mean time to find over the missions that found the target, seconds.
+    pub mean_time_s: f64,
+    /// Mean energy over the missions that found the target, kJ.
+    pub mean_energy_kj: f64,
+    /// Share of missions that found the target within the limits.
+    pub found_rate: f64,
+    /// Missions flown.
+    pub missions: usize,
+    /// Missions that hit the time limit.
+    pub hit_time_limit: usize,
+    /// Missions that hit the energy budget.
+    pub hit_energy_budget: usize,
+    /// Mean time over all missions, counting an unfinished one at its end time (a lower bound
+    /// on the true mean when some did not finish), seconds.
+    pub mean_time_all_s: f64,
+    /// Median time to find over the found missions, seconds.
+    pub median_time_s: f64,
+    /// Mean number of photos per mission.
+    pub mean_looks: f64,
+    /// Mean number of false alarms per mission.
+    pub mean_false_alarms: f64,
+}
+
+impl PlannerSummary {
+    /// Summarises outcomes of one planner.
+    pub fn from_outcomes(outcomes: &[MissionOutcome]) -> PlannerSummary {
+        let n = outcomes.len().max(1) as f64;
+        let found: Vec<&MissionOutcome> = outcomes.iter().filter(|o| o.found()).collect();
+        let nf = found.len().max(1) as f64;
+        let mut times: Vec<f64> = found.iter().map(|o| o.time_s).collect();
+        times.sort_by(f64::total_cmp);
+        let median = match times.len() {
+            0 => f64::NAN,
+            k if k % 2 == 1 => times[k / 2],
+            k => 0.5 * (times[k / 2 - 1] + times[k / 2]),
+        };
+        PlannerSummary {
+            mean_time_s: if found.is_empty() {
+                f64::NAN
+            } else {
+                found.iter().map(|o| o.time_s).sum::<f64>() / nf
+            },
+            mean_energy_kj: if found.is_empty() {
+                f64::NAN
+            } else {
+                found.iter().map(|o| o.energy_j).sum::<f64>() / nf / 1e3
+            },
+            found_rate: found.len() as f64 / n,
+            missions: outcomes.len(),
+            hit_time_limit: outcomes
+                .iter()
+                .filter(|o| o.end == MissionEnd::TimeLimit)
+                .count(),
+            hit_energy_budget: outcomes
+                .iter()
+                .filter(|o| o.end == MissionEnd::EnergyBudget)
+                .count(),
+            mean_time_all_s: outcomes.iter().map(|o| o.time_s).sum::<f64>() / n,
+            median_time_s: median,
+            mean_looks: outcomes.iter().map(|o| o.looks as f64).sum::<f64>() / n,
+            mean_false_alarms: outcomes.iter().map(|o| o.false_alarms as f64).sum::<f64>() / n,
+        }
+    }
+}
+
+/// Outcomes of every planner on every mission of one scenario: `outcomes[p][i]` is planner `p`
+/// on mission `i`.
+pub struct ScenarioRun {
+    /// The planners, in the order of `outcomes`.
+    pub planners: Vec<PlannerKind>,
+    /// Outcomes per planner, per mission.
+    pub outcomes: Vec<Vec<MissionOutcome>>,
+}
+
+/// Runs `missions` missions of `scenario` with every planner, in parallel across cores.
+/// `on_mission` is called once per finished mission (for a progress bar).
+pub fn run_scenario(
+    scenario: &Scenario,
+    planners: &[PlannerKind],
+    missions: usize,
+    seed: u64,
+    on_mission: &(dyn Fn() + Sync),
+) -> Result<ScenarioRun, StudyError> {
+    scenario.validate()?;
+    let grid = scenario.grid()?;
+    let per_mission: Vec<Vec<MissionOutcome>> = (0..missions as u64)
+        .into_par_iter()
+        .map(|i| {
+            let draw = draw_mission(scenario, &grid, seed, i)?;
+            let row = planners
+                .iter()
+                .map(|p| fly(scenario, &grid, &draw, p, None))
+                .collect();
+            on_mission();
+            Ok(row)
+        })
+        .collect::<Result<_, StudyError>>()?;
+    let outcomes = (0..planners.len())
+        .map(|p| per_mission.iter().map(|row| row[p]).collect())
+        .collect();
+    Ok(ScenarioRun {
+        planners: planners.to_vec(),
+        outcomes,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn missions_are_reproducible_and_independent_of_order() {
+        let s = Scenario::by_name("paper-gmm").unwrap();
+        let grid = s.grid().unwrap();
+        let a = draw_mission(&s, &grid, 7, 3).unwrap();
+        let b = draw_mission(&s, &grid, 7, 3).unwrap();
+        let c = draw_mission(&s, &grid, 7, 4).unwrap();
+        assert_eq!(a.target, b.target);
+        assert_eq!(a.prior, b.prior);
+        assert_ne!(a.prior, c.prior);
+    }
+
+    #[test]
+    fn unknown_scenario_is_named() {
+        let e = Scenario::by_name("paper-xyz").unwrap_err().to_string();
+        assert!(e.contains("paper-xyz") && e.contains("paper-gmm"), "{e}");
+    }
+
+    #[test]
+    fn summary_counts_unfinished_missions_separately() {
+        let o = |end, t| MissionOutcome {
+            end,
+            time_s: t,
+            energy_j: 1000.0 * t,
+            looks: 1,
+            false_alarms: 0,
+        };
+        let s = PlannerSummary::from_outcomes(&[
+            o(MissionEnd::Found, 10.0),
+            o(MissionEnd::Found, 30.0),
+            o(MissionEnd::TimeLimit, 100.0),
+        ]);
+        assert_eq!(s.mean_time_s, 20.0);
+        assert_eq!(s.mean_energy_kj, 20.0);
+        assert!((s.found_rate - 2.0 / 3.0).abs() < 1e-12);
+        assert_eq!(s.hit_time_limit, 1);
+        assert!((s.mean_time_all_s - 140.0 / 3.0).abs() < 1e-9);
+        assert_eq!(s.median_time_s, 20.0);
+    }
+}
