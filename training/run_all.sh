@@ -7,5 +7,5 @@ py=training/.venv/bin/python
 mkdir -p training/logs
 nice -n 19 $py training/train.py --model fire --seeds 0 1 2
 nice -n 19 $py training/train.py --model sar --seeds 0 1 2
-nice -n 19 $py training/train.py --model fire_cnn --seeds 0 1
-nice -n 19 $py training/train.py --model sar_cnn --seeds 0 1
+nice -n 19 $py training/train.py --model fire_cnn --seeds 0 1 2
+nice -n 19 $py training/train.py --model sar_cnn --seeds 0 1 2

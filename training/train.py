@@ -251,6 +251,9 @@ def train_one(cfg, widths, xtr, ytr, mean, std, seed, epochs, bs, log):
     random.seed(seed)
     gen = torch.Generator().manual_seed(seed)
     model = Net(cfg["channels"], len(cfg["classes"]), widths, residual=cfg["arch"] == "resnet")
+    # channels_last + bfloat16 autocast: oneDNN uses the CPU's AMX/AVX-512 BF16 units, about 3x
+    # faster than float32 here. The weights stay float32; evaluation and export are float32.
+    model = model.to(memory_format=torch.channels_last)
     steps = (len(xtr) + bs - 1) // bs
     opt = torch.optim.Adam(model.parameters(), lr=5e-4, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=5e-4, total_steps=epochs * steps)
@@ -266,8 +269,10 @@ def train_one(cfg, widths, xtr, ytr, mean, std, seed, epochs, bs, log):
         for b in range(steps):
             idx = perm[b * bs : (b + 1) * bs]
             xb = (augment(xt[idx], 16, cfg["vflip"], gen) / 255.0 - m) / s
+            xb = xb.contiguous(memory_format=torch.channels_last)
             yb = yt[idx]
-            out = model(xb)
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=BF16):
+                out = model(xb).float()
             loss = F.cross_entropy(out, yb)
             opt.zero_grad()
             loss.backward()
@@ -278,7 +283,10 @@ def train_one(cfg, widths, xtr, ytr, mean, std, seed, epochs, bs, log):
             correct += (out.argmax(1) == yb).sum().item()
             n += len(idx)
         log(f"  seed {seed} epoch {ep + 1}/{epochs} loss {tot / n:.4f} train-acc {correct / n:.3f} ({time.time() - t0:.0f} s)")
-    return model
+    return model.to(memory_format=torch.contiguous_format)
+
+
+BF16 = True
 
 
 def main():
@@ -293,7 +301,10 @@ def main():
     ap.add_argument("--tag", default="", help="suffix for the log file (e.g. for width studies)")
     ap.add_argument("--limit", type=int, default=0, help="smoke test: use only N random training images")
     ap.add_argument("--out", default=str(MODELS), help="where to write <name>.onnx and <name>.json")
+    ap.add_argument("--fp32", action="store_true", help="train in float32 instead of bfloat16 autocast")
     args = ap.parse_args()
+    global BF16
+    BF16 = not args.fp32
     torch.set_num_threads(args.threads)
     cfg = PRESETS[args.model]
     name = args.model
@@ -425,6 +436,7 @@ def export(name, cfg, args, best, mean, std, summary, n_params, n_train, n_val):
         ),
         training=dict(
             framework=f"PyTorch {torch.__version__}",
+            precision="bfloat16 autocast, channels_last (float32 weights)" if BF16 else "float32",
             optimizer="Adam",
             lr=5e-4,
             schedule="one-cycle (max lr 5e-4)",

@@ -149,10 +149,7 @@ impl ModelCard {
     fn check(&self) -> Result<(), String> {
         let i = &self.input;
         if self.classes.len() < 2 {
-            return Err(format!(
-                "needs at least 2 classes, has {:?}",
-                self.classes
-            ));
+            return Err(format!("needs at least 2 classes, has {:?}", self.classes));
         }
         if !self.classes.iter().any(|c| c == "spare") {
             return Err(format!(
@@ -210,7 +207,7 @@ impl ModelCard {
         if let Some(s) = i.std.iter().find(|s| !(s.is_finite() && **s > 0.0)) {
             return Err(format!("input.std has the value {s}, must be > 0"));
         }
-        if !i.mean.iter().all(|m| m.is_finite()) || !(i.scale.is_finite() && i.scale > 0.0) {
+        if !(i.mean.iter().all(|m| m.is_finite()) && i.scale.is_finite() && i.scale > 0.0) {
             return Err("input.mean / input.scale must be finite (scale > 0)".into());
         }
         for (k, v) in [("e_d", self.planner.e_d), ("e_f", self.planner.e_f)] {
@@ -297,7 +294,10 @@ pub(crate) mod tests {
         for (s, want) in cases {
             let err = parse(&s).unwrap_err();
             assert!(matches!(err, CardError::Invalid { .. }), "{err}");
-            assert!(err.to_string().contains(want), "{err} should contain {want}");
+            assert!(
+                err.to_string().contains(want),
+                "{err} should contain {want}"
+            );
         }
     }
 

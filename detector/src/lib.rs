@@ -92,21 +92,12 @@ impl Classification {
 }
 
 /// Options for [`Detector::load_with`].
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 pub struct DetectorOptions {
     /// The card; `None` takes the model path with the extension `.json`.
     pub card: Option<PathBuf>,
     /// ONNX Runtime intra-op threads; `None` lets ONNX Runtime use every core.
     pub threads: Option<usize>,
-}
-
-impl Default for DetectorOptions {
-    fn default() -> Self {
-        Self {
-            card: None,
-            threads: None,
-        }
-    }
 }
 
 /// A loaded model with its card and preprocessing buffers.
@@ -158,7 +149,13 @@ fn check_outlet(
             .collect());
         let got_s = fmt(dims
             .iter()
-            .map(|d| if *d < 0 { "?".to_string() } else { d.to_string() })
+            .map(|d| {
+                if *d < 0 {
+                    "?".to_string()
+                } else {
+                    d.to_string()
+                }
+            })
             .collect());
         return Err(format!(
             "{what} {name:?} has shape {got_s}, the card says {want_s}"
@@ -386,7 +383,10 @@ mod tests {
     fn outlet_check_refuses_mismatch_clearly() {
         let want = [None, Some(3), Some(256), Some(512)];
         let e = check_outlet("input", "input", &tensor(&[-1, 1, 256, 256]), &want).unwrap_err();
-        assert!(e.contains("[?, 1, 256, 256]") && e.contains("[batch, 3, 256, 512]"), "{e}");
+        assert!(
+            e.contains("[?, 1, 256, 256]") && e.contains("[batch, 3, 256, 512]"),
+            "{e}"
+        );
         let e = check_outlet("output", "logits", &tensor(&[-1, 2]), &[None, Some(3)]).unwrap_err();
         assert!(e.contains("[?, 2]"), "{e}");
         let e = check_outlet("input", "input", &tensor(&[3, 256, 512]), &want).unwrap_err();

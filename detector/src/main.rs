@@ -1,1 +1,359 @@
-fn main(){}
+//! `detector`: evaluate a model on a class-folder dataset, classify images, or benchmark.
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand, ValueEnum};
+use detector::bench::{self, BenchRow, CAMERA_SIZES};
+use detector::dataset::{OwnedImage, list_class_folders};
+use detector::snow::{SnowParams, add_snow};
+use detector::{ConfusionMatrix, Detector, DetectorOptions};
+use messages::PixelFormat;
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+#[derive(Parser)]
+#[command(
+    version,
+    about = "Classifies camera frames with the paper's ResNet on ONNX Runtime"
+)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Run a class-folder dataset (DIR/<class>/*.jpg) through a model and print the paper's tables.
+    Eval {
+        /// The ONNX model; its card is the same path with `.json`.
+        #[arg(long, default_value = "models/fire.onnx")]
+        model: PathBuf,
+        /// The dataset root (one sub-folder per class, named as in the card).
+        dir: PathBuf,
+        /// Also write the figures as JSON to this file.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Superimpose synthetic falling snow on every image (the paper's robustness test).
+        #[arg(long)]
+        snow: bool,
+        /// Seed of the snow (image i gets seed + i).
+        #[arg(long, default_value_t = 1)]
+        snow_seed: u64,
+        /// Save the first N snowed images as PNG into this folder (to look at the effect).
+        #[arg(long)]
+        save_snow: Option<PathBuf>,
+        /// ONNX Runtime threads (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+    },
+    /// Classify image files and print the class and probabilities of each.
+    Classify {
+        /// The ONNX model; its card is the same path with `.json`.
+        #[arg(long, default_value = "models/fire.onnx")]
+        model: PathBuf,
+        /// Image files (JPEG or PNG).
+        #[arg(required = true)]
+        images: Vec<PathBuf>,
+    },
+    /// Images per second and latency percentiles, preprocessing alone and the whole classify step.
+    Bench {
+        /// The ONNX model; its card is the same path with `.json`.
+        #[arg(long, default_value = "models/fire.onnx")]
+        model: PathBuf,
+        /// Pixel format of the synthetic camera frames.
+        #[arg(long, value_enum, default_value_t = Format::Rgb8)]
+        format: Format,
+        /// Timed runs per size (after warm-up).
+        #[arg(long, default_value_t = 100)]
+        runs: usize,
+        /// Untimed warm-up runs per size.
+        #[arg(long, default_value_t = 10)]
+        warmup: usize,
+        /// ONNX Runtime threads (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Frame sizes WIDTHxHEIGHT (default: the model input, 640x512, 1280x720, 1920x1080, 3840x2160).
+        #[arg(long, value_delimiter = ',')]
+        sizes: Vec<String>,
+        /// Also write the rows as JSON to this file.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum Format {
+    Rgb8,
+    Gray8,
+    Bgr8,
+    Rgba8,
+}
+
+impl From<Format> for PixelFormat {
+    fn from(f: Format) -> Self {
+        match f {
+            Format::Rgb8 => PixelFormat::Rgb8,
+            Format::Gray8 => PixelFormat::Gray8,
+            Format::Bgr8 => PixelFormat::Bgr8,
+            Format::Rgba8 => PixelFormat::Rgba8,
+        }
+    }
+}
+
+fn load(model: &Path, threads: Option<usize>) -> Result<Detector> {
+    Detector::load_with(
+        model,
+        &DetectorOptions {
+            card: None,
+            threads,
+        },
+    )
+    .with_context(|| format!("loading model {}", model.display()))
+}
+
+#[derive(Serialize)]
+struct EvalReport<'a> {
+    model: String,
+    dataset: String,
+    snow: bool,
+    images: u64,
+    accuracy: f64,
+    per_class: Vec<(String, detector::metrics::ClassMetrics)>,
+    confusion_matrix: &'a ConfusionMatrix,
+    e_d: f64,
+    e_f: f64,
+    seconds: f64,
+}
+
+#[allow(clippy::too_many_arguments)]
+fn eval(
+    model: &Path,
+    dir: &Path,
+    json: Option<&Path>,
+    snow: bool,
+    snow_seed: u64,
+    save_snow: Option<&Path>,
+    threads: Option<usize>,
+) -> Result<()> {
+    let mut det = load(model, threads)?;
+    let classes = det.card().classes.clone();
+    let samples = list_class_folders(dir, &classes)
+        .with_context(|| format!("reading dataset {}", dir.display()))?;
+    if let Some(d) = save_snow {
+        std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;
+    }
+    let mut cm = ConfusionMatrix::new(&classes);
+    let t0 = Instant::now();
+    let params = SnowParams::default();
+    for (i, s) in samples.iter().enumerate() {
+        let mut img = OwnedImage::open(&s.path)?;
+        if snow {
+            let ch = img.format.bytes_per_pixel();
+            add_snow(
+                &mut img.pixels,
+                img.width as usize,
+                img.height as usize,
+                ch,
+                snow_seed.wrapping_add(i as u64),
+                &params,
+            );
+            if let Some(d) = save_snow.filter(|_| i % 25 == 0) {
+                let name = s
+                    .path
+                    .file_stem()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_else(|| i.to_string());
+                let out = d.join(format!("{name}.png"));
+                let ct = if ch == 1 {
+                    image::ColorType::L8
+                } else {
+                    image::ColorType::Rgb8
+                };
+                image::save_buffer(&out, &img.pixels, img.width, img.height, ct)
+                    .with_context(|| format!("writing {}", out.display()))?;
+            }
+        }
+        let frame = img
+            .frame()
+            .with_context(|| format!("image {}", s.path.display()))?;
+        let c = det
+            .classify(&frame)
+            .with_context(|| format!("classifying {}", s.path.display()))?;
+        cm.add(s.class_index, c.class_index);
+    }
+    let secs = t0.elapsed().as_secs_f64();
+    let card = det.card();
+    let (targets, spare) = (card.target_indices(), card.spare_index());
+    println!(
+        "model {} on {}{} ({} images, {:.1} s)\n",
+        model.display(),
+        dir.display(),
+        if snow { " with synthetic snow" } else { "" },
+        cm.total(),
+        secs
+    );
+    print!("{}", cm.report());
+    let (e_d, e_f) = (cm.e_d(&targets, spare), cm.e_f(&targets, spare));
+    println!(
+        "\nplanner: e_d = {e_d:.3} (target missed), e_f = {e_f:.3} (spare reported as target)"
+    );
+    if let Some(j) = json {
+        let rep = EvalReport {
+            model: model.display().to_string(),
+            dataset: dir.display().to_string(),
+            snow,
+            images: cm.total(),
+            accuracy: cm.accuracy(),
+            per_class: classes.iter().cloned().zip(cm.per_class()).collect(),
+            confusion_matrix: &cm,
+            e_d,
+            e_f,
+            seconds: secs,
+        };
+        std::fs::write(j, serde_json::to_string_pretty(&rep)? + "\n")
+            .with_context(|| format!("writing {}", j.display()))?;
+    }
+    Ok(())
+}
+
+fn classify(model: &Path, images: &[PathBuf]) -> Result<()> {
+    let mut det = load(model, None)?;
+    for p in images {
+        let img = OwnedImage::open(p)?;
+        let frame = img
+            .frame()
+            .with_context(|| format!("image {}", p.display()))?;
+        let c = det
+            .classify(&frame)
+            .with_context(|| format!("classifying {}", p.display()))?;
+        let probs: Vec<String> = det
+            .card()
+            .classes
+            .iter()
+            .zip(&c.probabilities)
+            .map(|(n, p)| format!("{n} {p:.3}"))
+            .collect();
+        println!(
+            "{}: {} ({})",
+            p.display(),
+            det.card().classes[c.class_index],
+            probs.join(", ")
+        );
+    }
+    Ok(())
+}
+
+fn parse_size(s: &str) -> Result<(u32, u32)> {
+    let (w, h) = s
+        .split_once('x')
+        .with_context(|| format!("size {s:?} is not WIDTHxHEIGHT"))?;
+    let w: u32 = w
+        .trim()
+        .parse()
+        .with_context(|| format!("width in size {s:?}"))?;
+    let h: u32 = h
+        .trim()
+        .parse()
+        .with_context(|| format!("height in size {s:?}"))?;
+    if w == 0 || h == 0 || w > 16384 || h > 16384 {
+        bail!("size {s:?} is outside 1..=16384");
+    }
+    Ok((w, h))
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run_bench(
+    model: &Path,
+    format: PixelFormat,
+    runs: usize,
+    warmup: usize,
+    threads: Option<usize>,
+    sizes: &[String],
+    json: Option<&Path>,
+) -> Result<()> {
+    if runs == 0 {
+        bail!("--runs must be at least 1");
+    }
+    let mut det = load(model, threads)?;
+    let i = &det.card().input;
+    let mut list = vec![(i.width as u32, i.height as u32)];
+    if sizes.is_empty() {
+        list.extend(CAMERA_SIZES);
+    } else {
+        list = sizes.iter().map(|s| parse_size(s)).collect::<Result<_>>()?;
+    }
+    println!(
+        "model {} (input {}x{}x{}), frames {format}, {runs} runs after {warmup} warm-up, ONNX Runtime threads {}",
+        model.display(),
+        i.channels,
+        i.height,
+        i.width,
+        threads.map_or("all".to_string(), |t| t.to_string())
+    );
+    println!(
+        "{:>10}  {:>28}  {:>36}",
+        "frame", "preprocess ms p50/p90/p99", "classify ms p50/p90/p99   frames/s"
+    );
+    let mut rows: Vec<BenchRow> = Vec::new();
+    for (w, h) in list {
+        let r = bench::bench_size(&mut det, w, h, format, warmup, runs)
+            .with_context(|| format!("benchmarking {w}x{h}"))?;
+        println!(
+            "{:>10}  {:>8.2} {:>8.2} {:>8.2}    {:>8.2} {:>8.2} {:>8.2}   {:>8.1}",
+            format!("{w}x{h}"),
+            r.preprocess.p50_ms,
+            r.preprocess.p90_ms,
+            r.preprocess.p99_ms,
+            r.classify.p50_ms,
+            r.classify.p90_ms,
+            r.classify.p99_ms,
+            r.classify.per_second
+        );
+        rows.push(r);
+    }
+    if let Some(j) = json {
+        std::fs::write(j, serde_json::to_string_pretty(&rows)? + "\n")
+            .with_context(|| format!("writing {}", j.display()))?;
+    }
+    Ok(())
+}
+
+fn main() -> Result<()> {
+    match Cli::parse().cmd {
+        Cmd::Eval {
+            model,
+            dir,
+            json,
+            snow,
+            snow_seed,
+            save_snow,
+            threads,
+        } => eval(
+            &model,
+            &dir,
+            json.as_deref(),
+            snow,
+            snow_seed,
+            save_snow.as_deref(),
+            threads,
+        ),
+        Cmd::Classify { model, images } => classify(&model, &images),
+        Cmd::Bench {
+            model,
+            format,
+            runs,
+            warmup,
+            threads,
+            sizes,
+            json,
+        } => run_bench(
+            &model,
+            format.into(),
+            runs,
+            warmup,
+            threads,
+            &sizes,
+            json.as_deref(),
+        ),
+    }
+}

@@ -85,7 +85,10 @@ impl ConfusionMatrix {
     /// e_d: share of target images (rows in `targets`) predicted as `spare` (1 − target recall,
     /// where any target class counts as found).
     pub fn e_d(&self, targets: &[usize], spare: usize) -> f64 {
-        let rows: u64 = targets.iter().map(|&t| self.counts[t].iter().sum::<u64>()).sum();
+        let rows: u64 = targets
+            .iter()
+            .map(|&t| self.counts[t].iter().sum::<u64>())
+            .sum();
         let missed: u64 = targets.iter().map(|&t| self.counts[t][spare]).sum();
         if rows == 0 {
             0.0
@@ -98,12 +101,22 @@ impl ConfusionMatrix {
     pub fn e_f(&self, targets: &[usize], spare: usize) -> f64 {
         let row: u64 = self.counts[spare].iter().sum();
         let fa: u64 = targets.iter().map(|&t| self.counts[spare][t]).sum();
-        if row == 0 { 0.0 } else { fa as f64 / row as f64 }
+        if row == 0 {
+            0.0
+        } else {
+            fa as f64 / row as f64
+        }
     }
 
     /// The paper's tables as text: per-class precision/recall/F1/support, then the matrix.
     pub fn report(&self) -> String {
-        let w = self.classes.iter().map(|c| c.len()).max().unwrap_or(5).max(9);
+        let w = self
+            .classes
+            .iter()
+            .map(|c| c.len())
+            .max()
+            .unwrap_or(5)
+            .max(9);
         let mut s = String::new();
         let _ = writeln!(
             s,
@@ -124,7 +137,10 @@ impl ConfusionMatrix {
             self.accuracy(),
             self.total()
         );
-        let _ = writeln!(s, "\nconfusion matrix (rows: true class, columns: predicted)");
+        let _ = writeln!(
+            s,
+            "\nconfusion matrix (rows: true class, columns: predicted)"
+        );
         let _ = write!(s, "{:>w$}", "");
         for c in &self.classes {
             let _ = write!(s, "  {c:>w$}");
@@ -180,13 +196,20 @@ mod tests {
     fn empty_matrix_is_zero_not_nan() {
         let m = ConfusionMatrix::new(&["a".to_string(), "spare".to_string()]);
         assert_eq!(m.accuracy(), 0.0);
-        assert!(m.per_class().iter().all(|c| c.f1 == 0.0 && c.precision == 0.0));
+        assert!(
+            m.per_class()
+                .iter()
+                .all(|c| c.f1 == 0.0 && c.precision == 0.0)
+        );
         assert_eq!(m.e_d(&[0], 1), 0.0);
     }
 
     #[test]
     fn report_lists_classes_and_counts() {
         let r = cm().report();
-        assert!(r.contains("smoke") && r.contains("114") && r.contains("0.894"), "{r}");
+        assert!(
+            r.contains("smoke") && r.contains("114") && r.contains("0.894"),
+            "{r}"
+        );
     }
 }

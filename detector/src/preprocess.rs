@@ -171,7 +171,11 @@ impl Preprocessor {
             }
             (ColorSpace::Gray, f) => {
                 let bpp = f.bytes_per_pixel();
-                let (ri, bi) = if f == PixelFormat::Bgr8 { (2, 0) } else { (0, 2) };
+                let (ri, bi) = if f == PixelFormat::Bgr8 {
+                    (2, 0)
+                } else {
+                    (0, 2)
+                };
                 let l = &self.lut[0];
                 for (o, p) in out.iter_mut().zip(px.chunks_exact(bpp)) {
                     *o = l[luma(p[ri], p[1], p[bi]) as usize];
@@ -189,7 +193,11 @@ impl Preprocessor {
             }
             (ColorSpace::Rgb, f) => {
                 let bpp = f.bytes_per_pixel();
-                let (ri, bi) = if f == PixelFormat::Bgr8 { (2, 0) } else { (0, 2) };
+                let (ri, bi) = if f == PixelFormat::Bgr8 {
+                    (2, 0)
+                } else {
+                    (0, 2)
+                };
                 let (r, rest) = out.split_at_mut(n);
                 let (g, b) = rest.split_at_mut(n);
                 let (lr, lg, lb) = (&self.lut[0], &self.lut[1], &self.lut[2]);
@@ -253,10 +261,16 @@ mod tests {
         let mut a = vec![0f32; 6];
         let mut b = vec![0f32; 6];
         let mut c = vec![0f32; 6];
-        p.run(&FrameRef::packed(2, 1, PixelFormat::Rgb8, &rgb).unwrap(), &mut a)
-            .unwrap();
-        p.run(&FrameRef::packed(2, 1, PixelFormat::Bgr8, &bgr).unwrap(), &mut b)
-            .unwrap();
+        p.run(
+            &FrameRef::packed(2, 1, PixelFormat::Rgb8, &rgb).unwrap(),
+            &mut a,
+        )
+        .unwrap();
+        p.run(
+            &FrameRef::packed(2, 1, PixelFormat::Bgr8, &bgr).unwrap(),
+            &mut b,
+        )
+        .unwrap();
         p.run(
             &FrameRef::packed(2, 1, PixelFormat::Rgba8, &rgba).unwrap(),
             &mut c,
@@ -270,8 +284,11 @@ mod tests {
     fn gray_to_rgb_replicates_and_rgb_to_gray_uses_luma() {
         let mut p3 = Preprocessor::new(&spec(3, 1, 1));
         let mut out = vec![0f32; 3];
-        p3.run(&FrameRef::packed(1, 1, PixelFormat::Gray8, &[77]).unwrap(), &mut out)
-            .unwrap();
+        p3.run(
+            &FrameRef::packed(1, 1, PixelFormat::Gray8, &[77]).unwrap(),
+            &mut out,
+        )
+        .unwrap();
         assert!(out.iter().all(|v| (v - norm(77)).abs() < 1e-6));
         let mut p1 = Preprocessor::new(&spec(1, 1, 1));
         let mut out = vec![0f32; 1];
@@ -336,7 +353,8 @@ mod tests {
             &mut a,
         )
         .unwrap();
-        p.run(&FrameRef::new(hdr, &strided).unwrap(), &mut b).unwrap();
+        p.run(&FrameRef::new(hdr, &strided).unwrap(), &mut b)
+            .unwrap();
         assert_eq!(a, b);
     }
 

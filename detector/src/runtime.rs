@@ -130,6 +130,9 @@ mod tests {
             searched: "/x".into(),
         };
         let s = e.to_string();
-        assert!(s.contains("scripts/setup.sh") && s.contains("ORT_DYLIB_PATH"), "{s}");
+        assert!(
+            s.contains("scripts/setup.sh") && s.contains("ORT_DYLIB_PATH"),
+            "{s}"
+        );
     }
 }

@@ -22,9 +22,9 @@ pub struct SnowParams {
 impl Default for SnowParams {
     fn default() -> Self {
         Self {
-            density: 25.0,
-            haze: 0.12,
-            max_radius: 2.5,
+            density: 60.0,
+            haze: 0.10,
+            max_radius: 3.0,
         }
     }
 }
@@ -59,7 +59,7 @@ pub fn add_snow(
         let r = if near {
             rng.gen_range(0.5 * p.max_radius..p.max_radius)
         } else {
-            rng.gen_range(0.4..0.45 * p.max_radius)
+            rng.gen_range(0.6..0.45 * p.max_radius)
         } * scale;
         let len = r * rng.gen_range(1.5..4.0);
         let alpha = if near {

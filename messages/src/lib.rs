@@ -86,7 +86,9 @@ pub enum FrameError {
         bpp: usize,
     },
     /// The buffer holds fewer bytes than the header describes.
-    #[error("frame buffer has {got} bytes, but {width}x{height} {format} with stride {stride} needs {needed}")]
+    #[error(
+        "frame buffer has {got} bytes, but {width}x{height} {format} with stride {stride} needs {needed}"
+    )]
     BufferTooSmall {
         /// Bytes present.
         got: usize,
