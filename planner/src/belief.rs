@@ -12,6 +12,7 @@
 
 use crate::grid::{CellId, Grid};
 use crate::prior::Prior;
+use crate::pyramid::Pyramid;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -149,6 +150,8 @@ pub struct Belief {
     sensor: SensorModel,
     /// Upper bound of the absolute rounding error accumulated in `total` and the region sums.
     error_bound: f64,
+    /// Optional mip-map of block sums and maxima, kept up to date by every update.
+    pyramid: Option<Pyramid>,
 }
 
 impl Belief {
@@ -168,9 +171,22 @@ impl Belief {
             miss_ratio: sensor.miss_ratio(),
             sensor,
             error_bound: 0.0,
+            pyramid: None,
         };
         belief.recompute_sums();
         belief
+    }
+
+    /// Also maintains a [`Pyramid`] of block sums and maxima (O(log M) per update), for
+    /// planners that search the map hierarchically.
+    pub fn with_pyramid(mut self, grid: &Grid) -> Belief {
+        self.pyramid = Some(Pyramid::new(grid, &self.weights));
+        self
+    }
+
+    /// The pyramid, in weight units (divide by [`Belief::total_weight`] for probabilities).
+    pub fn pyramid(&self) -> Option<&Pyramid> {
+        self.pyramid.as_ref()
     }
 
     /// Number of cells M.
@@ -251,6 +267,9 @@ impl Belief {
         self.weights[cell] = new;
         self.total += delta;
         self.region_sums[self.regions.region_of(cell)] += delta;
+        if let Some(pyramid) = &mut self.pyramid {
+            pyramid.set(cell, old, new);
+        }
         // Each addition rounds by at most one ulp of the larger operand (≤ old_total).
         self.error_bound += 2.0 * f64::EPSILON * old_total;
         if self.error_bound > SUM_TOLERANCE * self.total || self.total < RESCALE_BELOW {
@@ -277,6 +296,9 @@ impl Belief {
             self.region_sums[self.regions.region_of(cell)] += w;
         }
         self.error_bound = self.weights.len() as f64 * f64::EPSILON * total;
+        if let Some(pyramid) = &mut self.pyramid {
+            pyramid.rebuild(&self.weights);
+        }
     }
 }
 

@@ -9,9 +9,11 @@
 
 pub mod belief;
 pub mod energy;
+pub mod floor;
 pub mod grid;
 pub mod planners;
 pub mod plot;
 pub mod prior;
+pub mod pyramid;
 pub mod sim;
 pub mod study;

@@ -37,7 +37,8 @@ struct BenchArgs {
     /// Scenario to run (repeatable): paper-gmm, paper-gu. Default: both.
     #[arg(long = "scenario")]
     scenarios: Vec<String>,
-    /// Planner to run (repeatable): naive, zigzag, windowing. Default: all.
+    /// Planner to run (repeatable): naive, zigzag, lin-goodrich, windowing, gain-rate.
+    /// Default: all. The floor is always computed.
     #[arg(long = "planner")]
     planners: Vec<String>,
     /// Window W of the paper's windowing planner.
@@ -105,30 +106,7 @@ fn bench(args: BenchArgs) -> Result<()> {
         .iter()
         .map(|n| Scenario::by_name(n))
         .collect::<Result<Vec<_>, _>>()?;
-    let all = vec![
-        PlannerKind::Naive,
-        PlannerKind::Zigzag,
-        PlannerKind::Windowing { w: args.window },
-    ];
-    let planners: Vec<PlannerKind> = if args.planners.is_empty() {
-        all
-    } else {
-        args.planners
-            .iter()
-            .map(|name| {
-                all.iter()
-                    .find(|k| k.name().split("-w").next() == Some(name.as_str()))
-                    .cloned()
-                    .with_context(|| {
-                        let known: Vec<String> = all
-                            .iter()
-                            .map(|k| k.name().split("-w").next().unwrap_or_default().to_owned())
-                            .collect();
-                        format!("unknown planner `{name}` (known: {})", known.join(", "))
-                    })
-            })
-            .collect::<Result<_>>()?
-    };
+    let planners = select_planners(&args.planners, args.window)?;
     if let Some(dir) = &args.plot {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("creating plot folder {}", dir.display()))?;
@@ -143,17 +121,21 @@ fn bench(args: BenchArgs) -> Result<()> {
             .iter()
             .map(|o| PlannerSummary::from_outcomes(o))
             .collect();
+        let floor = PlannerSummary::from_outcomes(&run.floor);
         print_table(
             scenario,
             &grid,
             &run.planners,
             &summaries,
+            &floor,
             args.missions,
             secs,
         );
         let mut planners_json = serde_json::Map::new();
         for (kind, summary) in run.planners.iter().zip(&summaries) {
-            planners_json.insert(kind.name(), serde_json::to_value(summary)?);
+            let mut entry = serde_json::to_value(summary)?;
+            entry["ratio_to_floor"] = json!(summary.mean_time_s / floor.mean_time_s);
+            planners_json.insert(kind.name(), entry);
         }
         json_scenarios.insert(
             scenario.name.clone(),
@@ -161,6 +143,7 @@ fn bench(args: BenchArgs) -> Result<()> {
                 "parameters": scenario,
                 "grid": { "cols": grid.cols, "rows": grid.rows, "cells": grid.len(), "cell_w_m": grid.cell_w, "cell_h_m": grid.cell_h },
                 "planners": planners_json,
+                "floor": floor,
                 "paper": scenario.paper,
                 "wall_s": secs,
                 "missions_per_s": args.missions as f64 / secs,
@@ -196,6 +179,7 @@ fn print_table(
     grid: &planner::grid::Grid,
     planners: &[PlannerKind],
     summaries: &[PlannerSummary],
+    floor: &PlannerSummary,
     missions: usize,
     secs: f64,
 ) {
@@ -235,10 +219,11 @@ fn print_table(
     };
     let paper_zigzag = paper_row("zigzag").map(|r| r.1);
     println!(
-        "   {:<16} {:>11} {:>9} {:>9} {:>9} {:>10} {:>9} {:>7} {:>7} {:>9}",
+        "   {:<16} {:>11} {:>9} {:>8} {:>9} {:>9} {:>10} {:>9} {:>7} {:>7} {:>9}",
         "planner",
         "mean time s",
         "paper s",
+        "/floor",
         "/zigzag",
         "paper /z",
         "energy kJ",
@@ -247,15 +232,17 @@ fn print_table(
         "limit",
         "median s"
     );
-    for (kind, s) in planners.iter().zip(summaries) {
-        let paper = paper_row(&kind.name());
-        let fmt_opt =
-            |v: Option<f64>, prec: usize| v.map_or("-".to_owned(), |v| format!("{v:.prec$}"));
+    let fmt_opt = |v: Option<f64>, prec: usize| v.map_or("-".to_owned(), |v| format!("{v:.prec$}"));
+    let rows = std::iter::once(("floor".to_owned(), floor))
+        .chain(planners.iter().map(|k| k.name()).zip(summaries));
+    for (name, s) in rows {
+        let paper = paper_row(&name);
         println!(
-            "   {:<16} {:>11.0} {:>9} {:>9} {:>9} {:>10.0} {:>9} {:>6.1}% {:>7} {:>9.0}",
-            kind.name(),
+            "   {:<16} {:>11.0} {:>9} {:>8.3} {:>9} {:>9} {:>10.0} {:>9} {:>6.1}% {:>7} {:>9.0}",
+            name,
             s.mean_time_s,
             fmt_opt(paper.as_ref().map(|r| r.1), 0),
+            s.mean_time_s / floor.mean_time_s,
             fmt_opt(zigzag.map(|z| s.mean_time_s / z), 3),
             fmt_opt(
                 paper.as_ref().and_then(|r| paper_zigzag.map(|z| r.1 / z)),
@@ -268,6 +255,33 @@ fn print_table(
             s.median_time_s,
         );
     }
+}
+
+/// The planners named on the command line (all when none is named).
+fn select_planners(names: &[String], window: usize) -> Result<Vec<PlannerKind>> {
+    let all = vec![
+        PlannerKind::Naive,
+        PlannerKind::Zigzag,
+        PlannerKind::lin_goodrich(),
+        PlannerKind::Windowing { w: window },
+        PlannerKind::gain_rate(),
+    ];
+    let base = |k: &PlannerKind| k.name().split("-w").next().unwrap_or_default().to_owned();
+    if names.is_empty() {
+        return Ok(all);
+    }
+    names
+        .iter()
+        .map(|name| {
+            all.iter()
+                .find(|k| base(k) == *name)
+                .cloned()
+                .with_context(|| {
+                    let known: Vec<String> = all.iter().map(base).collect();
+                    format!("unknown planner `{name}` (known: {})", known.join(", "))
+                })
+        })
+        .collect()
 }
 
 fn write_plots(

@@ -99,29 +99,103 @@ impl SimSensor {
     }
 }
 
-/// Flies one mission: asks `planner` for cells from `start` until the target is found or a
-/// limit is hit, updating `belief` after every look. `path`, when given, receives every cell
-/// photographed, in order.
+/// The bookkeeping of one mission that the planners' missions and the floor share: the clock,
+/// the energy, the sensor's answer to each look, the update and the limits.
+pub(crate) struct Looks {
+    visits: Vec<u32>,
+    outcome: MissionOutcome,
+    sensor: SimSensor,
+    target: CellId,
+    params: MissionParams,
+}
+
+impl Looks {
+    pub(crate) fn new(
+        grid: &Grid,
+        target: CellId,
+        sensor: SimSensor,
+        params: &MissionParams,
+    ) -> Looks {
+        Looks {
+            visits: vec![0u32; grid.len()],
+            outcome: MissionOutcome {
+                end: MissionEnd::TimeLimit,
+                time_s: 0.0,
+                energy_j: 0.0,
+                looks: 0,
+                false_alarms: 0,
+            },
+            sensor,
+            target,
+            params: *params,
+        }
+    }
+
+    /// One photo at `cell` after a flight of `time_s` and `energy_j` (hover included): asks the
+    /// sensor, updates `belief`, charges a false alarm, and returns the outcome once the
+    /// mission is over.
+    pub(crate) fn look(
+        &mut self,
+        belief: &mut Belief,
+        cell: CellId,
+        time_s: f64,
+        energy_j: f64,
+    ) -> Option<MissionOutcome> {
+        let o = &mut self.outcome;
+        o.time_s += time_s;
+        o.energy_j += energy_j;
+        o.looks += 1;
+        let visit = self.visits[cell];
+        self.visits[cell] += 1;
+        if self.sensor.detects(cell, visit, self.target) {
+            if cell == self.target {
+                o.end = MissionEnd::Found;
+                return Some(*o);
+            }
+            o.false_alarms += 1;
+            o.time_s += self.params.false_alarm_delay_s;
+            o.energy_j += self.params.energy.hover_j(self.params.false_alarm_delay_s);
+            belief.reject_false_alarm(cell);
+        } else {
+            belief.observe_nothing(cell);
+        }
+        if o.energy_j > self.params.energy_budget_j {
+            o.end = MissionEnd::EnergyBudget;
+            return Some(*o);
+        }
+        if o.time_s > self.params.time_limit_s {
+            o.end = MissionEnd::TimeLimit;
+            return Some(*o);
+        }
+        None
+    }
+}
+
+/// Where a simulated mission starts and what it searches for.
+#[derive(Clone, Copy, Debug)]
+pub struct MissionSetup {
+    /// The cell the drone starts over.
+    pub start: CellId,
+    /// The cell that holds the target.
+    pub target: CellId,
+    /// The simulated detector.
+    pub sensor: SimSensor,
+}
+
+/// Flies one mission: asks `planner` for cells from `setup.start` until the target is found
+/// or a limit is hit, updating `belief` after every look. `path`, when given, receives every
+/// cell photographed, in order.
 pub fn run_mission(
     grid: &Grid,
     belief: &mut Belief,
     planner: &mut dyn Planner,
-    start: CellId,
-    target: CellId,
-    sensor: SimSensor,
+    setup: MissionSetup,
     params: &MissionParams,
     mut path: Option<&mut Vec<CellId>>,
 ) -> MissionOutcome {
     let kin = params.kinematics;
-    let mut visits = vec![0u32; grid.len()];
-    let mut current = start;
-    let mut outcome = MissionOutcome {
-        end: MissionEnd::TimeLimit,
-        time_s: 0.0,
-        energy_j: 0.0,
-        looks: 0,
-        false_alarms: 0,
-    };
+    let mut looks = Looks::new(grid, setup.target, setup.sensor, params);
+    let mut current = setup.start;
     loop {
         let next = planner.next_cell(&SearchState {
             grid,
@@ -130,33 +204,13 @@ pub fn run_mission(
             kinematics: kin,
         });
         let distance = grid.distance(current, next);
-        outcome.time_s += distance / kin.speed_mps + kin.hover_s;
-        outcome.energy_j += params.energy.cruise_j(distance) + params.energy.hover_j(kin.hover_s);
-        outcome.looks += 1;
+        let time_s = distance / kin.speed_mps + kin.hover_s;
+        let energy_j = params.energy.cruise_j(distance) + params.energy.hover_j(kin.hover_s);
         current = next;
         if let Some(p) = path.as_deref_mut() {
             p.push(next);
         }
-        let visit = visits[next];
-        visits[next] += 1;
-        if sensor.detects(next, visit, target) {
-            if next == target {
-                outcome.end = MissionEnd::Found;
-                return outcome;
-            }
-            outcome.false_alarms += 1;
-            outcome.time_s += params.false_alarm_delay_s;
-            outcome.energy_j += params.energy.hover_j(params.false_alarm_delay_s);
-            belief.reject_false_alarm(next);
-        } else {
-            belief.observe_nothing(next);
-        }
-        if outcome.energy_j > params.energy_budget_j {
-            outcome.end = MissionEnd::EnergyBudget;
-            return outcome;
-        }
-        if outcome.time_s > params.time_limit_s {
-            outcome.end = MissionEnd::TimeLimit;
+        if let Some(outcome) = looks.look(belief, next, time_s, energy_j) {
             return outcome;
         }
     }

@@ -7,10 +7,13 @@
 
 use crate::belief::{Belief, SensorError, SensorModel};
 use crate::energy::{FlightEnergy, PowerModel};
+use crate::floor::run_floor;
 use crate::grid::{AreaSpec, CellId, Grid, GridError};
 use crate::planners::{Kinematics, PlannerKind};
 use crate::prior::{MixtureDraw, Prior, PriorError};
-use crate::sim::{MissionEnd, MissionOutcome, MissionParams, SimSensor, mix64, run_mission};
+use crate::sim::{
+    MissionEnd, MissionOutcome, MissionParams, MissionSetup, SimSensor, mix64, run_mission,
+};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -224,6 +227,9 @@ pub fn fly(
         scenario.planner_sensor,
         planner.region_w(),
     );
+    if planner.needs_pyramid() {
+        belief = belief.with_pyramid(grid);
+    }
     let start = start_cell(grid);
     let mut p = planner.build(grid, &belief, start, scenario.kinematics);
     let sensor = SimSensor {
@@ -234,11 +240,30 @@ pub fn fly(
         grid,
         &mut belief,
         p.as_mut(),
-        start,
+        MissionSetup {
+            start,
+            target: draw.target,
+            sensor,
+        },
+        &scenario.mission_params(),
+        path,
+    )
+}
+
+/// Flies the floor's reference search on a drawn mission (same prior, target and sensor draws
+/// as the planners).
+pub fn fly_floor(scenario: &Scenario, grid: &Grid, draw: &MissionDraw) -> MissionOutcome {
+    let mut belief = Belief::new(grid, &draw.prior, scenario.planner_sensor, 1).with_pyramid(grid);
+    let sensor = SimSensor {
+        truth: scenario.sensor,
+        seed: draw.sensor_seed,
+    };
+    run_floor(
+        grid,
+        &mut belief,
         draw.target,
         sensor,
         &scenario.mission_params(),
-        path,
     )
 }
 
@@ -317,6 +342,8 @@ pub struct ScenarioRun {
     pub planners: Vec<PlannerKind>,
     /// Outcomes per planner, per mission.
     pub outcomes: Vec<Vec<MissionOutcome>>,
+    /// The floor's reference search on each mission.
+    pub floor: Vec<MissionOutcome>,
 }
 
 /// Runs `missions` missions of `scenario` with every planner, in parallel across cores.
@@ -330,24 +357,27 @@ pub fn run_scenario(
 ) -> Result<ScenarioRun, StudyError> {
     scenario.validate()?;
     let grid = scenario.grid()?;
+    // Each row: the floor first, then every planner.
     let per_mission: Vec<Vec<MissionOutcome>> = (0..missions as u64)
         .into_par_iter()
         .map(|i| {
             let draw = draw_mission(scenario, &grid, seed, i)?;
-            let row = planners
-                .iter()
-                .map(|p| fly(scenario, &grid, &draw, p, None))
-                .collect();
+            let mut row = Vec::with_capacity(planners.len() + 1);
+            row.push(fly_floor(scenario, &grid, &draw));
+            row.extend(
+                planners
+                    .iter()
+                    .map(|p| fly(scenario, &grid, &draw, p, None)),
+            );
             on_mission();
             Ok(row)
         })
         .collect::<Result<_, StudyError>>()?;
-    let outcomes = (0..planners.len())
-        .map(|p| per_mission.iter().map(|row| row[p]).collect())
-        .collect();
+    let column = |k: usize| per_mission.iter().map(|row| row[k]).collect::<Vec<_>>();
     Ok(ScenarioRun {
         planners: planners.to_vec(),
-        outcomes,
+        outcomes: (1..=planners.len()).map(column).collect(),
+        floor: column(0),
     })
 }
 

@@ -7,7 +7,7 @@ use planner::energy::{FlightEnergy, PowerModel};
 use planner::grid::Grid;
 use planner::planners::{Kinematics, PlannerKind};
 use planner::prior::Prior;
-use planner::sim::{MissionParams, SimSensor, mix64, run_mission};
+use planner::sim::{MissionParams, MissionSetup, SimSensor, mix64, run_mission};
 use rand::{Rng, SeedableRng};
 
 const MISSIONS: u64 = 20_000;
@@ -57,16 +57,12 @@ fn simulate(e_d: f64, e_f: f64, delta_f: f64) -> (f64, f64, f64, usize) {
             truth: sensor,
             seed: mix64(i ^ 0xabcdef),
         };
-        let out = run_mission(
-            &grid,
-            &mut belief,
-            naive.as_mut(),
-            0,
+        let setup = MissionSetup {
+            start: 0,
             target,
-            sim_sensor,
-            &params,
-            None,
-        );
+            sensor: sim_sensor,
+        };
+        let out = run_mission(&grid, &mut belief, naive.as_mut(), setup, &params, None);
         assert!(out.found());
         let t = out.looks as f64 + delta_f * out.false_alarms as f64;
         sum += t;

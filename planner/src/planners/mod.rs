@@ -1,9 +1,13 @@
 //! Search planners behind one trait: each chooses the next cell to fly to and photograph.
 
+mod gain_rate;
+mod lin_goodrich;
 mod naive;
 mod windowing;
 mod zigzag;
 
+pub use gain_rate::GainRate;
+pub use lin_goodrich::{GmmComponent, LinGoodrich, LinGoodrichParams, Modes, find_modes, fit_gmm};
 pub use naive::Naive;
 pub use windowing::Windowing;
 pub use zigzag::Zigzag;
@@ -69,6 +73,30 @@ pub enum PlannerKind {
         /// Window size W, cells.
         w: usize,
     },
+    /// Plans over travel time: best gain per second over short rollouts (see [`GainRate`]).
+    GainRate {
+        /// Looks planned ahead per candidate.
+        depth: usize,
+        /// Distant candidates per decision, besides the 8 neighbours.
+        far: usize,
+    },
+    /// Lin & Goodrich 2014: TopTwo/TopN over a GMM of the prior with LHC-GW-CONV paths,
+    /// re-planned every horizon on the current belief (see [`LinGoodrich`]; defaults in
+    /// [`PlannerKind::lin_goodrich`]).
+    LinGoodrich {
+        /// Components visited per plan (2: TopTwo).
+        top_n: usize,
+        /// Most Gaussian components fitted.
+        max_components: usize,
+        /// Side K of the K×K tie-breaking convolution.
+        kernel: usize,
+        /// Global-warming flood levels tried per plan.
+        gw_levels: usize,
+        /// Time shares tried for the first component.
+        splits: usize,
+        /// Plan horizon T in steps; `None`: 2·max(cols, rows).
+        horizon: Option<usize>,
+    },
 }
 
 impl PlannerKind {
@@ -78,6 +106,35 @@ impl PlannerKind {
             PlannerKind::Naive => "naive".into(),
             PlannerKind::Zigzag => "zigzag".into(),
             PlannerKind::Windowing { w } => format!("windowing-w{w}"),
+            PlannerKind::LinGoodrich { .. } => "lin-goodrich".into(),
+            PlannerKind::GainRate { .. } => "gain-rate".into(),
+        }
+    }
+
+    /// The gain-rate planner with its default depth and number of distant candidates.
+    pub fn gain_rate() -> PlannerKind {
+        PlannerKind::GainRate {
+            depth: gain_rate::DEFAULT_DEPTH,
+            far: gain_rate::DEFAULT_FAR,
+        }
+    }
+
+    /// Whether the belief must maintain a [`crate::pyramid::Pyramid`] for this planner.
+    pub fn needs_pyramid(&self) -> bool {
+        matches!(self, PlannerKind::GainRate { .. })
+    }
+
+    /// Lin & Goodrich with the default parameters of [`LinGoodrichParams`]: TopTwo, at most 8
+    /// components, 5×5 kernel, 4 flood levels, 5 time splits, horizon 2·max(cols, rows).
+    pub fn lin_goodrich() -> PlannerKind {
+        let p = LinGoodrichParams::default();
+        PlannerKind::LinGoodrich {
+            top_n: p.top_n,
+            max_components: p.max_components,
+            kernel: p.kernel,
+            gw_levels: p.gw_levels,
+            splits: p.splits,
+            horizon: p.horizon,
         }
     }
 
@@ -90,12 +147,37 @@ impl PlannerKind {
     }
 
     /// A fresh planner for one mission that starts at `start` with the prior in `belief`.
-    pub fn build(&self, grid: &Grid, belief: &Belief, start: CellId, kinematics: Kinematics) -> Box<dyn Planner> {
+    pub fn build(
+        &self,
+        grid: &Grid,
+        belief: &Belief,
+        start: CellId,
+        kinematics: Kinematics,
+    ) -> Box<dyn Planner> {
         let _ = kinematics;
         match self {
             PlannerKind::Naive => Box::new(Naive::new(belief)),
             PlannerKind::Zigzag => Box::new(Zigzag::new(grid, start)),
             PlannerKind::Windowing { w } => Box::new(Windowing::new(grid, *w)),
+            PlannerKind::GainRate { depth, far } => Box::new(GainRate::new(*depth, *far)),
+            &PlannerKind::LinGoodrich {
+                top_n,
+                max_components,
+                kernel,
+                gw_levels,
+                splits,
+                horizon,
+            } => {
+                let params = LinGoodrichParams {
+                    top_n,
+                    max_components,
+                    kernel,
+                    gw_levels,
+                    splits,
+                    horizon,
+                };
+                Box::new(LinGoodrich::new(grid, belief, params))
+            }
         }
     }
 }

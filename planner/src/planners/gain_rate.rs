@@ -1,0 +1,273 @@
+//! Gain-rate planner: plans over travel time, not cell count, to come close to the
+//! detection-time floor ([`crate::floor`]).
+//!
+//! **Idea.** For a stationary target, ordering looks by detection probability gained per unit
+//! of time is what minimises the mean time to find when moves are free (the floor's greedy rule
+//! is that rule with equal costs; Smith's ratio rule for sequencing gives the same with
+//! unequal ones). A drone pays for moves, so the planner ranks *short plans* instead of single
+//! looks: for each candidate destination c it rolls out a plan "fly to c, then keep stepping to
+//! the neighbour of highest gain per second" for up to `depth` looks, applying the
+//! no-detection update to the cells it plans to see, and scores c by the best prefix of that
+//! plan: `max_n (Σ_{k≤n} (1−e_d)·p_k) / (Σ_{k≤n} t_k)`, with t_k the flight plus hover time of
+//! the k-th look. The prefix maximum lets a far destination win when the mass around it pays
+//! for the flight, while a rich neighbour wins at once. It re-plans after every observation.
+//!
+//! **Candidates.** The 8 neighbours of the current cell, plus the `far` cells with the largest
+//! single-look rate `(1−e_d)·p_c / (travel + hover)` anywhere on the map, found best-first
+//! on the belief's [`crate::pyramid::Pyramid`]: a block's bound is its largest cell weight
+//! over the least time to reach any cell of it, so only blocks that can still hold a better
+//! cell are opened and a decision costs O(far · log M) nodes plus the rollouts, O(depth · 8)
+//! each, never a pass over the map.
+//!
+//! **Parameters.** `depth` = 12 looks: long enough that a rollout crossing exhausted cells
+//! reaches fresh mass (a 2σ Gaussian bump at 25 m altitude spans about 10–20 cells), short
+//! enough that planned updates stay close to what will happen. `far` = 6: a few distant
+//! candidates suffice because the best-rate cells of one area have nearly the same rollout.
+
+use super::{Planner, SearchState};
+use crate::grid::{CellId, Grid, NEIGHBOUR_OFFSETS};
+use crate::pyramid::Block;
+use std::cmp::Ordering;
+use std::collections::BinaryHeap;
+
+/// Looks planned ahead per candidate.
+pub const DEFAULT_DEPTH: usize = 12;
+/// Distant candidates per decision.
+pub const DEFAULT_FAR: usize = 6;
+
+/// The gain-rate planner (see the module documentation).
+pub struct GainRate {
+    depth: usize,
+    far: usize,
+}
+
+/// A pyramid block in the best-first search, ordered by its bound.
+struct Bounded(f64, Block);
+
+impl PartialEq for Bounded {
+    fn eq(&self, other: &Self) -> bool {
+        self.0.total_cmp(&other.0) == Ordering::Equal
+    }
+}
+impl Eq for Bounded {}
+impl PartialOrd for Bounded {
+    fn partial_cmp(&self, other: &Self) -> Option<Ordering> {
+        Some(self.cmp(other))
+    }
+}
+impl Ord for Bounded {
+    fn cmp(&self, other: &Self) -> Ordering {
+        self.0.total_cmp(&other.0)
+    }
+}
+
+impl GainRate {
+    /// A planner rolling out `depth` looks for the neighbours and `far` distant candidates.
+    pub fn new(depth: usize, far: usize) -> GainRate {
+        GainRate {
+            depth: depth.max(1),
+            far,
+        }
+    }
+
+    /// Least flight time from `cell` to any waypoint of the block, seconds.
+    fn min_travel_s(
+        state: &SearchState<'_>,
+        cell: CellId,
+        bounds: ((usize, usize), (usize, usize)),
+    ) -> f64 {
+        let grid = state.grid;
+        let (c, r) = grid.col_row(cell);
+        let ((c0, c1), (r0, r1)) = bounds;
+        let gap = |v: usize, lo: usize, hi: usize| {
+            if v < lo {
+                lo - v
+            } else {
+                v.saturating_sub(hi - 1)
+            }
+        };
+        let dx = gap(c, c0, c1) as f64 * grid.cell_w;
+        let dy = gap(r, r0, r1) as f64 * grid.cell_h;
+        (dx * dx + dy * dy).sqrt() / state.kinematics.speed_mps
+    }
+
+    /// The `far` cells of highest single-look rate that are neither `current` nor its
+    /// neighbours, best-first over the pyramid.
+    fn far_candidates(&self, state: &SearchState<'_>, out: &mut Vec<CellId>) {
+        let Some(pyramid) = state.belief.pyramid() else {
+            return;
+        };
+        let current = state.current;
+        let (cc, cr) = state.grid.col_row(current);
+        let hover = state.kinematics.hover_s;
+        let bound = |b: Block| {
+            pyramid.max(b) / (Self::min_travel_s(state, current, pyramid.cell_bounds(b)) + hover)
+        };
+        let mut heap = BinaryHeap::new();
+        heap.push(Bounded(bound(pyramid.root()), pyramid.root()));
+        while let Some(Bounded(value, b)) = heap.pop() {
+            if value <= 0.0 || out.len() >= self.far {
+                break;
+            }
+            if b.level == 0 {
+                if b.col.abs_diff(cc) > 1 || b.row.abs_diff(cr) > 1 {
+                    out.push(state.grid.id(b.col, b.row));
+                }
+                continue;
+            }
+            for child in pyramid.children(b) {
+                heap.push(Bounded(bound(child), child));
+            }
+        }
+    }
+
+    /// Best prefix gain rate of the plan that starts by flying to `first`.
+    fn rollout_rate(&self, state: &SearchState<'_>, first: CellId) -> f64 {
+        let grid = state.grid;
+        let belief = state.belief;
+        let kin = state.kinematics;
+        let e_d = belief.sensor().e_d;
+        let q = 1.0 - e_d;
+        // Cells this plan looks at, with how often: the planned no-detection updates.
+        let mut planned: Vec<(CellId, i32)> = Vec::with_capacity(self.depth);
+        let p_eff = |planned: &[(CellId, i32)], cell: CellId| {
+            let misses = planned
+                .iter()
+                .find(|(c, _)| *c == cell)
+                .map_or(0, |&(_, n)| n);
+            belief.p(cell) * e_d.powi(misses)
+        };
+        let mut time = kin.travel_s(grid, state.current, first) + kin.hover_s;
+        let mut gain = q * belief.p(first);
+        let mut best = gain / time;
+        planned.push((first, 1));
+        let mut at = first;
+        for _ in 1..self.depth {
+            let mut step: Option<(f64, CellId, f64, f64)> = None;
+            for &(dc, dr) in &NEIGHBOUR_OFFSETS {
+                let Some(n) = grid.offset(at, dc, dr) else {
+                    continue;
+                };
+                let t = kin.travel_s(grid, at, n) + kin.hover_s;
+                let g = q * p_eff(&planned, n);
+                if step.is_none_or(|(rate, ..)| g / t > rate) {
+                    step = Some((g / t, n, g, t));
+                }
+            }
+            let Some((_, n, g, t)) = step else { break };
+            time += t;
+            gain += g;
+            best = best.max(gain / time);
+            match planned.iter_mut().find(|(c, _)| *c == n) {
+                Some(entry) => entry.1 += 1,
+                None => planned.push((n, 1)),
+            }
+            at = n;
+        }
+        best
+    }
+}
+
+impl Default for GainRate {
+    fn default() -> Self {
+        GainRate::new(DEFAULT_DEPTH, DEFAULT_FAR)
+    }
+}
+
+impl Planner for GainRate {
+    fn name(&self) -> &str {
+        "gain-rate"
+    }
+
+    fn next_cell(&mut self, state: &SearchState<'_>) -> CellId {
+        let grid: &Grid = state.grid;
+        let mut candidates: Vec<CellId> = NEIGHBOUR_OFFSETS
+            .iter()
+            .filter_map(|&(dc, dr)| grid.offset(state.current, dc, dr))
+            .collect();
+        self.far_candidates(state, &mut candidates);
+        let mut best: Option<(f64, CellId)> = None;
+        for &c in &candidates {
+            let rate = self.rollout_rate(state, c);
+            if best.is_none_or(|(r, _)| rate > r) {
+                best = Some((rate, c));
+            }
+        }
+        best.map_or(state.current, |(_, c)| c)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::belief::{Belief, SensorModel};
+    use crate::planners::Kinematics;
+    use crate::prior::Prior;
+
+    fn state<'a>(grid: &'a Grid, belief: &'a Belief, current: CellId) -> SearchState<'a> {
+        SearchState {
+            grid,
+            belief,
+            current,
+            kinematics: Kinematics {
+                speed_mps: 20.0,
+                hover_s: 3.0,
+            },
+        }
+    }
+
+    #[test]
+    fn flies_to_distant_mass_when_neighbourhood_is_empty() {
+        let grid = Grid::new(40, 40, 30.0, 30.0);
+        let mut w = vec![1e-9; grid.len()];
+        for c in 30..34 {
+            for r in 30..34 {
+                w[grid.id(c, r)] = 1.0;
+            }
+        }
+        let prior = Prior::from_weights(&grid, w, "t").unwrap();
+        let belief =
+            Belief::new(&grid, &prior, SensorModel::new(0.1, 0.0).unwrap(), 1).with_pyramid(&grid);
+        let next = GainRate::default().next_cell(&state(&grid, &belief, 0));
+        let (c, r) = grid.col_row(next);
+        assert!(
+            (30..34).contains(&c) && (30..34).contains(&r),
+            "went to {c},{r}"
+        );
+    }
+
+    #[test]
+    fn prefers_a_rich_neighbour_to_a_slightly_richer_far_cell() {
+        let grid = Grid::new(40, 40, 30.0, 30.0);
+        let mut w = vec![1e-9; grid.len()];
+        w[grid.id(1, 0)] = 1.0;
+        w[grid.id(39, 39)] = 1.2;
+        let prior = Prior::from_weights(&grid, w, "t").unwrap();
+        let belief =
+            Belief::new(&grid, &prior, SensorModel::new(0.1, 0.0).unwrap(), 1).with_pyramid(&grid);
+        assert_eq!(
+            GainRate::default().next_cell(&state(&grid, &belief, 0)),
+            grid.id(1, 0)
+        );
+    }
+
+    #[test]
+    fn far_candidates_are_the_best_rate_cells() {
+        let grid = Grid::new(16, 16, 30.0, 30.0);
+        let mut w = vec![0.0; grid.len()];
+        w[grid.id(10, 10)] = 5.0;
+        w[grid.id(3, 12)] = 4.0;
+        w[grid.id(15, 0)] = 1.0;
+        w[grid.id(1, 1)] = 9.0; // a neighbour: never a far candidate
+        let prior = Prior::from_weights(&grid, w, "t").unwrap();
+        let belief =
+            Belief::new(&grid, &prior, SensorModel::new(0.1, 0.0).unwrap(), 1).with_pyramid(&grid);
+        let mut far = Vec::new();
+        GainRate::new(4, 2).far_candidates(&state(&grid, &belief, 0), &mut far);
+        assert_eq!(far.len(), 2);
+        assert!(
+            far.contains(&grid.id(10, 10)) && far.contains(&grid.id(3, 12)),
+            "{far:?}"
+        );
+    }
+}
