@@ -307,9 +307,17 @@ mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
 
-    /// The paper's update written out literally (O(M)), for comparison.
+    /// The paper's update written out (O(M)), for comparison. `1 − p_i` is evaluated as the
+    /// sum of the other cells, the same quantity without the cancellation that `1.0 - p[i]`
+    /// suffers when p_i is near 1.
     fn closed_form(p: &[f64], i: usize, s: SensorModel) -> Vec<f64> {
-        let b = s.e_d * p[i] + (1.0 - s.e_f) * (1.0 - p[i]);
+        let rest: f64 = p
+            .iter()
+            .enumerate()
+            .filter(|&(j, _)| j != i)
+            .map(|(_, q)| q)
+            .sum();
+        let b = s.e_d * p[i] + (1.0 - s.e_f) * rest;
         p.iter()
             .enumerate()
             .map(|(j, &pj)| {
@@ -388,7 +396,7 @@ mod tests {
                 );
             }
             let sum: f64 = belief.probabilities().iter().sum();
-            assert!((sum - 1.0).abs() < 1e-12, "sum {sum}");
+            assert!((sum - 1.0).abs() < SUM_TOLERANCE, "sum {sum}");
         }
     }
 

@@ -50,6 +50,17 @@ struct BenchArgs {
     /// Write PNG figures into this folder.
     #[arg(long)]
     plot: Option<PathBuf>,
+    /// Robustness: the detector's true missed-detection rate, while the planners keep the
+    /// scenario's e_d (0.1).
+    #[arg(long)]
+    true_e_d: Option<f64>,
+    /// Robustness: draw the target from the map's mixture with each mean moved by this many
+    /// standard deviations (a wrong prior).
+    #[arg(long, default_value_t = 0.0)]
+    prior_shift: f64,
+    /// Use this raster prior (grayscale PNG or CSV) as every mission's map.
+    #[arg(long)]
+    prior_file: Option<PathBuf>,
     /// Also sweep the window W and the cell count M (paper's W/M figure).
     #[arg(long)]
     sweep: bool,
@@ -102,10 +113,38 @@ fn bench(args: BenchArgs) -> Result<()> {
     } else {
         args.scenarios.clone()
     };
-    let scenarios = names
+    let mut scenarios = names
         .iter()
         .map(|n| Scenario::by_name(n))
         .collect::<Result<Vec<_>, _>>()?;
+    for s in &mut scenarios {
+        if let Some(e_d) = args.true_e_d {
+            s.sensor.e_d = e_d;
+        }
+        if !(args.prior_shift.is_finite() && args.prior_shift >= 0.0) {
+            bail!(
+                "--prior-shift must be a non-negative number of standard deviations, got {}",
+                args.prior_shift
+            );
+        }
+        s.target_shift_sigmas = args.prior_shift;
+        s.prior_file = args.prior_file.clone();
+        // A changed scenario is named for what changed and no longer compares to the paper.
+        let mut suffix = String::new();
+        if let Some(e_d) = args.true_e_d {
+            suffix += &format!("+true-ed{e_d}");
+        }
+        if args.prior_shift > 0.0 {
+            suffix += &format!("+shift{}", args.prior_shift);
+        }
+        if args.prior_file.is_some() {
+            suffix += "+raster";
+        }
+        if !suffix.is_empty() {
+            s.name += &suffix;
+            s.paper = None;
+        }
+    }
     let planners = select_planners(&args.planners, args.window)?;
     if let Some(dir) = &args.plot {
         std::fs::create_dir_all(dir)
@@ -303,7 +342,13 @@ fn write_plots(
         &format!("{}: missions finished against time", scenario.name),
         &series,
     )?;
-    let draw = study::draw_mission(scenario, grid, seed, 0)?;
+    let draw = study::draw_mission(
+        scenario,
+        grid,
+        seed,
+        0,
+        scenario.load_raster(grid)?.as_ref(),
+    )?;
     for kind in &run.planners {
         let mut path = Vec::new();
         let outcome = study::fly(scenario, grid, &draw, kind, Some(&mut path));

@@ -14,7 +14,7 @@ use crate::prior::{MixtureDraw, Prior, PriorError};
 use crate::sim::{
     MissionEnd, MissionOutcome, MissionParams, MissionSetup, SimSensor, mix64, run_mission,
 };
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -68,6 +68,12 @@ pub struct Scenario {
     pub energy_budget_j: f64,
     /// The paper's figures for this scenario, when it reports any.
     pub paper: Option<PaperFigures>,
+    /// Prior mis-specification: the target is drawn from the map's mixture with every mean
+    /// moved by this many standard deviations in a random direction (0: from the map itself).
+    pub target_shift_sigmas: f64,
+    /// A raster prior (PNG or CSV) used as every mission's map instead of a random mixture;
+    /// the target is drawn from it.
+    pub prior_file: Option<std::path::PathBuf>,
 }
 
 /// DJI Mavic 2 Zoom at its wide end: 83° diagonal on a 4:3 sensor is 70.6° × 55.9°.
@@ -117,6 +123,8 @@ impl Scenario {
             time_limit_s: 200_000.0,
             energy_budget_j: 50e6,
             paper: Some(paper),
+            target_shift_sigmas: 0.0,
+            prior_file: None,
         }
     }
 
@@ -164,6 +172,14 @@ impl Scenario {
         }
     }
 
+    /// The raster prior of the scenario, read once, if it has one.
+    pub fn load_raster(&self, grid: &Grid) -> Result<Option<Prior>, StudyError> {
+        Ok(match &self.prior_file {
+            Some(path) => Some(Prior::from_raster_file(grid, path)?),
+            None => None,
+        })
+    }
+
     /// Checks the sensor models so that a bad scenario fails before any mission runs.
     pub fn validate(&self) -> Result<(), StudyError> {
         SensorModel::new(self.sensor.e_d, self.sensor.e_f)?;
@@ -194,22 +210,44 @@ fn name_hash(name: &str) -> u64 {
     })
 }
 
-/// Draws mission `index` of `scenario` for study seed `seed`.
+/// Draws mission `index` of `scenario` for study seed `seed`; `raster` is the scenario's
+/// raster prior when it has one ([`Scenario::load_raster`]).
 pub fn draw_mission(
     scenario: &Scenario,
     grid: &Grid,
     seed: u64,
     index: u64,
+    raster: Option<&Prior>,
 ) -> Result<MissionDraw, StudyError> {
     let mission_seed = mix64(seed ^ mix64(name_hash(&scenario.name) ^ mix64(index)));
     let mut rng = ChaCha8Rng::seed_from_u64(mission_seed);
+    let sensor_seed = mix64(mission_seed ^ 0x5e45_0a11);
+    if let Some(prior) = raster {
+        let target = prior.sample(&mut rng);
+        return Ok(MissionDraw {
+            prior: prior.clone(),
+            target,
+            sensor_seed,
+        });
+    }
     let spec = scenario.mixture.draw(grid, &mut rng);
     let prior = Prior::mixture(grid, &spec)?;
-    let target = prior.sample(&mut rng);
+    let target = if scenario.target_shift_sigmas > 0.0 {
+        let mut truth = spec.clone();
+        for g in &mut truth.components {
+            let angle = rng.gen_range(0.0..std::f64::consts::TAU);
+            let shift = scenario.target_shift_sigmas * (g.sigma_x * g.sigma_y).sqrt();
+            g.mean_x += shift * angle.cos();
+            g.mean_y += shift * angle.sin();
+        }
+        Prior::mixture(grid, &truth)?.sample(&mut rng)
+    } else {
+        prior.sample(&mut rng)
+    };
     Ok(MissionDraw {
         prior,
         target,
-        sensor_seed: mix64(mission_seed ^ 0x5e45_0a11),
+        sensor_seed,
     })
 }
 
@@ -251,9 +289,9 @@ pub fn fly(
 }
 
 /// Flies the floor's reference search on a drawn mission (same prior, target and sensor draws
-/// as the planners).
+/// as the planners). It updates with the sensor's true rates: the best any searcher could do.
 pub fn fly_floor(scenario: &Scenario, grid: &Grid, draw: &MissionDraw) -> MissionOutcome {
-    let mut belief = Belief::new(grid, &draw.prior, scenario.planner_sensor, 1).with_pyramid(grid);
+    let mut belief = Belief::new(grid, &draw.prior, scenario.sensor, 1).with_pyramid(grid);
     let sensor = SimSensor {
         truth: scenario.sensor,
         seed: draw.sensor_seed,
@@ -357,11 +395,12 @@ pub fn run_scenario(
 ) -> Result<ScenarioRun, StudyError> {
     scenario.validate()?;
     let grid = scenario.grid()?;
+    let raster = scenario.load_raster(&grid)?;
     // Each row: the floor first, then every planner.
     let per_mission: Vec<Vec<MissionOutcome>> = (0..missions as u64)
         .into_par_iter()
         .map(|i| {
-            let draw = draw_mission(scenario, &grid, seed, i)?;
+            let draw = draw_mission(scenario, &grid, seed, i, raster.as_ref())?;
             let mut row = Vec::with_capacity(planners.len() + 1);
             row.push(fly_floor(scenario, &grid, &draw));
             row.extend(
@@ -389,12 +428,50 @@ mod tests {
     fn missions_are_reproducible_and_independent_of_order() {
         let s = Scenario::by_name("paper-gmm").unwrap();
         let grid = s.grid().unwrap();
-        let a = draw_mission(&s, &grid, 7, 3).unwrap();
-        let b = draw_mission(&s, &grid, 7, 3).unwrap();
-        let c = draw_mission(&s, &grid, 7, 4).unwrap();
+        let a = draw_mission(&s, &grid, 7, 3, None).unwrap();
+        let b = draw_mission(&s, &grid, 7, 3, None).unwrap();
+        let c = draw_mission(&s, &grid, 7, 4, None).unwrap();
         assert_eq!(a.target, b.target);
         assert_eq!(a.prior, b.prior);
         assert_ne!(a.prior, c.prior);
+    }
+
+    #[test]
+    fn shifted_prior_moves_the_target_away_from_the_map() {
+        let mut s = Scenario::by_name("paper-gmm").unwrap();
+        let grid = s.grid().unwrap();
+        let mean_p = |s: &Scenario| {
+            (0..200)
+                .map(|i| {
+                    let d = draw_mission(s, &grid, 1, i, None).unwrap();
+                    d.prior.probabilities()[d.target] * grid.len() as f64
+                })
+                .sum::<f64>()
+                / 200.0
+        };
+        let matched = mean_p(&s);
+        s.target_shift_sigmas = 2.0;
+        let shifted = mean_p(&s);
+        assert!(
+            shifted < 0.5 * matched,
+            "map probability at the target: {shifted} vs {matched}"
+        );
+    }
+
+    #[test]
+    fn raster_prior_is_every_mission_map() {
+        let mut s = Scenario::by_name("paper-gu").unwrap();
+        s.prior_file = Some(concat!(env!("CARGO_MANIFEST_DIR"), "/data/trail-prior.csv").into());
+        let grid = s.grid().unwrap();
+        let raster = s.load_raster(&grid).unwrap().expect("a raster");
+        let a = draw_mission(&s, &grid, 1, 0, Some(&raster)).unwrap();
+        let b = draw_mission(&s, &grid, 1, 1, Some(&raster)).unwrap();
+        assert_eq!(a.prior, raster);
+        assert_eq!(b.prior, raster);
+        assert!(raster.probabilities()[a.target] > 0.0);
+        s.prior_file = Some("no/such/prior.png".into());
+        let e = s.load_raster(&grid).unwrap_err().to_string();
+        assert!(e.contains("no/such/prior.png"), "{e}");
     }
 
     #[test]

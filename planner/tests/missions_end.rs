@@ -34,8 +34,14 @@ fn windowing_missions_end_for_every_window() {
 }
 
 #[test]
-fn baselines_find_the_target() {
-    assert_all_found("paper-gmm", &[PlannerKind::Zigzag], 12);
+fn baselines_and_gain_rate_find_the_target() {
+    let planners = [
+        PlannerKind::Zigzag,
+        PlannerKind::lin_goodrich(),
+        PlannerKind::gain_rate(),
+    ];
+    assert_all_found("paper-gmm", &planners, 12);
+    assert_all_found("paper-gu", &planners, 6);
 }
 
 #[test]
