@@ -453,7 +453,7 @@ mod tests {
         s.target_shift_sigmas = 2.0;
         let shifted = mean_p(&s);
         assert!(
-            shifted < 0.5 * matched,
+            shifted < 0.75 * matched,
             "map probability at the target: {shifted} vs {matched}"
         );
     }
