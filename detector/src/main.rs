@@ -28,8 +28,9 @@ enum Cmd {
         /// The ONNX model; its card is the same path with `.json`.
         #[arg(long, default_value = "models/fire.onnx")]
         model: PathBuf,
-        /// The dataset root (one sub-folder per class, named as in the card).
-        dir: PathBuf,
+        /// Dataset roots (one sub-folder per class, named as in the card); several are pooled.
+        #[arg(required = true)]
+        dirs: Vec<PathBuf>,
         /// Also write the figures as JSON to this file.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -128,7 +129,7 @@ struct EvalReport<'a> {
 #[allow(clippy::too_many_arguments)]
 fn eval(
     model: &Path,
-    dir: &Path,
+    dirs: &[PathBuf],
     json: Option<&Path>,
     snow: bool,
     snow_seed: u64,
@@ -137,8 +138,18 @@ fn eval(
 ) -> Result<()> {
     let mut det = load(model, threads)?;
     let classes = det.card().classes.clone();
-    let samples = list_class_folders(dir, &classes)
-        .with_context(|| format!("reading dataset {}", dir.display()))?;
+    let mut samples = Vec::new();
+    for dir in dirs {
+        samples.extend(
+            list_class_folders(dir, &classes)
+                .with_context(|| format!("reading dataset {}", dir.display()))?,
+        );
+    }
+    let dir_list = dirs
+        .iter()
+        .map(|d| d.display().to_string())
+        .collect::<Vec<_>>()
+        .join(" + ");
     if let Some(d) = save_snow {
         std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;
     }
@@ -187,7 +198,7 @@ fn eval(
     println!(
         "model {} on {}{} ({} images, {:.1} s)\n",
         model.display(),
-        dir.display(),
+        dir_list,
         if snow { " with synthetic snow" } else { "" },
         cm.total(),
         secs
@@ -200,7 +211,7 @@ fn eval(
     if let Some(j) = json {
         let rep = EvalReport {
             model: model.display().to_string(),
-            dataset: dir.display().to_string(),
+            dataset: dir_list.clone(),
             snow,
             images: cm.total(),
             accuracy: cm.accuracy(),
@@ -322,7 +333,7 @@ fn main() -> Result<()> {
     match Cli::parse().cmd {
         Cmd::Eval {
             model,
-            dir,
+            dirs,
             json,
             snow,
             snow_seed,
@@ -330,7 +341,7 @@ fn main() -> Result<()> {
             threads,
         } => eval(
             &model,
-            &dir,
+            &dirs,
             json.as_deref(),
             snow,
             snow_seed,

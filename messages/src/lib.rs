@@ -6,6 +6,8 @@
 //! memory is a valid value; the pixel format is kept as a raw `u32` and checked by
 //! [`FrameHeader::format`], never transmuted into the enum.
 
+#![warn(missing_docs)]
+
 use serde::{Deserialize, Serialize};
 use std::fmt;
 
