@@ -32,8 +32,20 @@ fn update_and_decide(c: &mut Criterion) {
         }
         .draw(&grid, &mut rng);
         let prior = Prior::mixture(&grid, &spec).expect("valid mixture");
-        for kind in [PlannerKind::Windowing { w: 3 }, PlannerKind::Zigzag] {
+        let mut kinds = vec![
+            PlannerKind::Windowing { w: 3 },
+            PlannerKind::gain_rate(),
+            PlannerKind::Zigzag,
+        ];
+        if grid.len() < 100_000 {
+            // Lin & Goodrich fits a mixture and plans whole horizons: paper grid only.
+            kinds.push(PlannerKind::lin_goodrich());
+        }
+        for kind in kinds {
             let mut belief = Belief::new(&grid, &prior, sensor, kind.region_w());
+            if kind.needs_pyramid() {
+                belief = belief.with_pyramid(&grid);
+            }
             let mut planner = kind.build(&grid, &belief, 0, kinematics);
             let mut current = 0;
             c.bench_function(&format!("update+decide/{}/{label}", kind.name()), |b| {

@@ -21,8 +21,11 @@
 //!
 //! **Parameters.** `depth` = 12 looks: long enough that a rollout crossing exhausted cells
 //! reaches fresh mass (a 2σ Gaussian bump at 25 m altitude spans about 10–20 cells), short
-//! enough that planned updates stay close to what will happen. `far` = 6: a few distant
-//! candidates suffice because the best-rate cells of one area have nearly the same rollout.
+//! enough that planned updates stay close to what will happen (8 and 16 did no better). `far`
+//! = 32: distant candidates are what lets the drone leave a searched patch for the right one;
+//! measured on 300 missions of `paper-gmm` / `paper-gu`, the mean time over the floor's was
+//! 1.65 / 1.27 with 2, 1.18 / 1.14 with 6, 1.13 / 1.06 with 16, 1.10 / 1.05 with 32 and
+//! 1.12 / 1.04 with 64, at a decision cost that grows linearly with `far`.
 
 use super::{Planner, SearchState};
 use crate::grid::{CellId, Grid, NEIGHBOUR_OFFSETS};
@@ -33,7 +36,7 @@ use std::collections::BinaryHeap;
 /// Looks planned ahead per candidate.
 pub const DEFAULT_DEPTH: usize = 12;
 /// Distant candidates per decision.
-pub const DEFAULT_FAR: usize = 6;
+pub const DEFAULT_FAR: usize = 32;
 
 /// The gain-rate planner (see the module documentation).
 pub struct GainRate {
