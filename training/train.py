@@ -301,6 +301,7 @@ def main():
     ap.add_argument("--tag", default="", help="suffix for the log file (e.g. for width studies)")
     ap.add_argument("--limit", type=int, default=0, help="smoke test: use only N random training images")
     ap.add_argument("--out", default=str(MODELS), help="where to write <name>.onnx and <name>.json")
+    ap.add_argument("--append", action="store_true", help="merge with the seeds already in training/logs/<name>.json")
     ap.add_argument("--fp32", action="store_true", help="train in float32 instead of bfloat16 autocast")
     args = ap.parse_args()
     global BF16
@@ -338,9 +339,20 @@ def main():
     del f
     log(f"  mean {mean} std {std}")
 
-    runs = []
-    best = None
+    # Seeds of earlier invocations (--append) are merged, so seeds can be trained one at a time
+    # (interleaved between models on a shared CPU); after every seed the logs and the card are
+    # rewritten, and the ONNX file is replaced when the new seed is the best so far.
+    log_json = LOGS / f"{name}{args.tag}.json"
+    prev = []
+    if args.append and log_json.exists():
+        old = json.loads(log_json.read_text())
+        if old.get("widths") != args.widths or old.get("epochs", args.epochs) != args.epochs:
+            raise SystemExit(f"{log_json} holds runs with other widths/epochs; not appending")
+        prev = old["runs"]
+    runs = list(prev)
     for seed in args.seeds:
+        if any(r["seed"] == seed for r in runs):
+            raise SystemExit(f"seed {seed} is already in {log_json}")
         ts = time.time()
         model = train_one(cfg, args.widths, xtr, ytr, mean, std, seed, args.epochs, args.batch, log)
         secs = time.time() - ts
@@ -350,23 +362,30 @@ def main():
         for ds, (xv, yv) in vals.items():
             by_ds[ds] = metrics(confusion(yv, predict(model, xv, mean, std), len(classes)), classes, cfg["targets"])
         log(f"  seed {seed}: val accuracy {met['accuracy']:.4f} e_d {met['e_d']:.3f} e_f {met['e_f']:.3f} ({secs:.0f} s)")
-        runs.append(dict(seed=seed, train_seconds=secs, validation=met, validation_by_dataset=by_ds))
-        if best is None or met["accuracy"] > best[0]["validation"]["accuracy"]:
-            best = (runs[-1], model)
-    accs = np.array([r["validation"]["accuracy"] for r in runs])
-    log(f"{name}: val accuracy over {len(runs)} seeds {accs.mean():.4f} +- {accs.std(ddof=1) if len(accs) > 1 else 0:.4f}")
-    n_params = sum(p.numel() for p in best[1].parameters())
-    summary = dict(
-        seeds=[r["seed"] for r in runs],
-        accuracy_per_seed=accs.tolist(),
-        accuracy_mean=float(accs.mean()),
-        accuracy_std=float(accs.std(ddof=1)) if len(accs) > 1 else 0.0,
-        train_seconds_per_seed=[r["train_seconds"] for r in runs],
-    )
-    (LOGS / f"{name}{args.tag}.json").write_text(json.dumps(dict(widths=args.widths, summary=summary, runs=runs), indent=1))
-    if args.no_export:
-        return
-    export(name, cfg, args, best, mean, std, summary, n_params, len(xtr), {k: len(v[0]) for k, v in vals.items()})
+        run = dict(seed=seed, train_seconds=secs, validation=met, validation_by_dataset=by_ds)
+        runs.append(run)
+        accs = np.array([r["validation"]["accuracy"] for r in runs])
+        log(f"{name}: val accuracy over {len(runs)} seeds {accs.mean():.4f} +- {accs.std(ddof=1) if len(accs) > 1 else 0:.4f}")
+        summary = dict(
+            seeds=[r["seed"] for r in runs],
+            accuracy_per_seed=accs.tolist(),
+            accuracy_mean=float(accs.mean()),
+            accuracy_std=float(accs.std(ddof=1)) if len(accs) > 1 else 0.0,
+            train_seconds_per_seed=[r["train_seconds"] for r in runs],
+        )
+        log_json.write_text(json.dumps(dict(widths=args.widths, epochs=args.epochs, summary=summary, runs=runs), indent=1))
+        if args.no_export:
+            continue
+        best_run = max(runs, key=lambda r: r["validation"]["accuracy"])
+        n_params = sum(p.numel() for p in model.parameters())
+        if best_run is run:
+            export(name, cfg, args, (run, model), mean, std, summary, n_params, len(xtr), {k: len(v[0]) for k, v in vals.items()})
+        else:
+            card_path = Path(args.out) / f"{name}.json"
+            card = json.loads(card_path.read_text())
+            card["seeds"] = summary
+            card_path.write_text(json.dumps(card, indent=2) + "\n")
+            log(f"  seed {seed} is not the best; {card_path} keeps seed {card['training']['exported_seed']}, seeds updated")
 
 
 def export(name, cfg, args, best, mean, std, summary, n_params, n_train, n_val):

@@ -37,6 +37,10 @@ enum Cmd {
         /// Superimpose synthetic falling snow on every image (the paper's robustness test).
         #[arg(long)]
         snow: bool,
+        /// Kind of snow: white flakes (RGB camera, the paper's test) or cold, dark flakes with a
+        /// contrast-lowering haze (what a thermal camera sees).
+        #[arg(long, value_enum, default_value_t = SnowKind::White)]
+        snow_kind: SnowKind,
         /// Seed of the snow (image i gets seed + i).
         #[arg(long, default_value_t = 1)]
         snow_seed: u64,
@@ -82,6 +86,13 @@ enum Cmd {
     },
 }
 
+#[derive(Clone, Copy, ValueEnum, Serialize)]
+#[serde(rename_all = "lowercase")]
+enum SnowKind {
+    White,
+    Thermal,
+}
+
 #[derive(Clone, Copy, ValueEnum)]
 enum Format {
     Rgb8,
@@ -117,6 +128,7 @@ struct EvalReport<'a> {
     model: String,
     dataset: String,
     snow: bool,
+    snow_kind: Option<SnowKind>,
     images: u64,
     accuracy: f64,
     per_class: Vec<(String, detector::metrics::ClassMetrics)>,
@@ -131,7 +143,7 @@ fn eval(
     model: &Path,
     dirs: &[PathBuf],
     json: Option<&Path>,
-    snow: bool,
+    snow: Option<SnowKind>,
     snow_seed: u64,
     save_snow: Option<&Path>,
     threads: Option<usize>,
@@ -155,10 +167,13 @@ fn eval(
     }
     let mut cm = ConfusionMatrix::new(&classes);
     let t0 = Instant::now();
-    let params = SnowParams::default();
+    let params = match snow {
+        Some(SnowKind::Thermal) => SnowParams::thermal(),
+        _ => SnowParams::white(),
+    };
     for (i, s) in samples.iter().enumerate() {
         let mut img = OwnedImage::open(&s.path)?;
-        if snow {
+        if snow.is_some() {
             let ch = img.format.bytes_per_pixel();
             add_snow(
                 &mut img.pixels,
@@ -199,7 +214,11 @@ fn eval(
         "model {} on {}{} ({} images, {:.1} s)\n",
         model.display(),
         dir_list,
-        if snow { " with synthetic snow" } else { "" },
+        match snow {
+            Some(SnowKind::White) => " with synthetic snow (white)",
+            Some(SnowKind::Thermal) => " with synthetic snow (thermal)",
+            None => "",
+        },
         cm.total(),
         secs
     );
@@ -212,7 +231,8 @@ fn eval(
         let rep = EvalReport {
             model: model.display().to_string(),
             dataset: dir_list.clone(),
-            snow,
+            snow: snow.is_some(),
+            snow_kind: snow,
             images: cm.total(),
             accuracy: cm.accuracy(),
             per_class: classes.iter().cloned().zip(cm.per_class()).collect(),
@@ -336,6 +356,7 @@ fn main() -> Result<()> {
             dirs,
             json,
             snow,
+            snow_kind,
             snow_seed,
             save_snow,
             threads,
@@ -343,7 +364,7 @@ fn main() -> Result<()> {
             &model,
             &dirs,
             json.as_deref(),
-            snow,
+            snow.then_some(snow_kind),
             snow_seed,
             save_snow.as_deref(),
             threads,

@@ -17,6 +17,29 @@ pub struct SnowParams {
     pub haze: f32,
     /// Largest flake radius in pixels for a 256-pixel-high image.
     pub max_radius: f32,
+    /// Range of flake intensities (0–255).
+    pub flake_level: (f32, f32),
+    /// Level the haze blends towards (0–255).
+    pub haze_level: u8,
+}
+
+impl SnowParams {
+    /// White flakes and a white haze: snow as an RGB camera sees it (the paper's test).
+    pub fn white() -> Self {
+        Self::default()
+    }
+
+    /// Snow as a long-wave thermal camera sees it: flakes at air temperature, i.e. colder
+    /// (darker) than sun-warmed ground and far colder than a person, and a haze that lowers the
+    /// contrast towards a mid level. White flakes on a thermal image would instead look like
+    /// small warm bodies, which is not what the sensor sees.
+    pub fn thermal() -> Self {
+        Self {
+            flake_level: (30.0, 80.0),
+            haze_level: 128,
+            ..Self::default()
+        }
+    }
 }
 
 impl Default for SnowParams {
@@ -25,6 +48,8 @@ impl Default for SnowParams {
             density: 60.0,
             haze: 0.10,
             max_radius: 3.0,
+            flake_level: (215.0, 255.0),
+            haze_level: 255,
         }
     }
 }
@@ -45,8 +70,9 @@ pub fn add_snow(
     // Haze first.
     if p.haze > 0.0 {
         let k = (p.haze.clamp(0.0, 1.0) * 256.0) as u32;
+        let level = p.haze_level as u32;
         for v in pixels.iter_mut() {
-            *v = ((*v as u32 * (256 - k) + 255 * k) >> 8) as u8;
+            *v = ((*v as u32 * (256 - k) + level * k) >> 8) as u8;
         }
     }
     let scale = height.min(width) as f32 / 256.0;
@@ -67,7 +93,7 @@ pub fn add_snow(
         } else {
             rng.gen_range(0.35..0.8)
         };
-        let bright: f32 = rng.gen_range(215.0..255.0);
+        let bright: f32 = rng.gen_range(p.flake_level.0..p.flake_level.1);
         let cx = rng.gen_range(0.0..width as f32);
         let cy = rng.gen_range(0.0..height as f32);
         // Streak from (cx, cy) to (cx + slant*len, cy + len).
@@ -118,6 +144,16 @@ mod tests {
         let mut c = img.clone();
         add_snow(&mut c, w, h, 3, 8, &SnowParams::default());
         assert_ne!(a, c);
+    }
+
+    #[test]
+    fn thermal_snow_darkens_a_warm_scene() {
+        let (w, h) = (256, 256);
+        let img = vec![200u8; w * h];
+        let mut a = img.clone();
+        add_snow(&mut a, w, h, 1, 3, &SnowParams::thermal());
+        assert!(a.iter().all(|&v| v <= 200));
+        assert!(a.iter().filter(|&&v| v < 120).count() > 500);
     }
 
     #[test]

@@ -46,7 +46,7 @@ fn update_and_decide(c: &mut Criterion) {
             if kind.needs_pyramid() {
                 belief = belief.with_pyramid(&grid);
             }
-            let mut planner = kind.build(&grid, &belief, 0, kinematics);
+            let mut planner = kind.build(&grid, &belief, 0);
             let mut current = 0;
             c.bench_function(&format!("update+decide/{}/{label}", kind.name()), |b| {
                 b.iter(|| {

@@ -183,6 +183,35 @@ impl Grid {
         (dx * dx + dy * dy).sqrt()
     }
 
+    /// King moves (Chebyshev distance in cells) between two cells: the fewest steps to the
+    /// 8 neighbours that lead from `a` to `b`.
+    #[inline]
+    pub fn king_moves(&self, a: CellId, b: CellId) -> usize {
+        let (ac, ar) = self.col_row(a);
+        let (bc, br) = self.col_row(b);
+        ac.abs_diff(bc).max(ar.abs_diff(br))
+    }
+
+    /// King moves from `cell` to the nearest cell of the block of columns `[c0, c1)` and rows
+    /// `[r0, r1)`, per axis: `(columns, rows)` to go.
+    #[inline]
+    pub fn gap_to_block(
+        &self,
+        cell: CellId,
+        cols: (usize, usize),
+        rows: (usize, usize),
+    ) -> (usize, usize) {
+        let (c, r) = self.col_row(cell);
+        let gap = |v: usize, lo: usize, hi: usize| {
+            if v < lo {
+                lo - v
+            } else {
+                v.saturating_sub(hi - 1)
+            }
+        };
+        (gap(c, cols.0, cols.1), gap(r, rows.0, rows.1))
+    }
+
     /// The cell at signed offset `(dc, dr)` from `cell`, if it lies on the grid.
     #[inline]
     pub fn offset(&self, cell: CellId, dc: isize, dr: isize) -> Option<CellId> {

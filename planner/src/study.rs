@@ -190,8 +190,8 @@ impl Scenario {
 }
 
 /// The start cell: the bottom-left corner of the area (paper §V).
-pub fn start_cell(_grid: &Grid) -> CellId {
-    0
+pub fn start_cell(grid: &Grid) -> CellId {
+    grid.id(0, 0)
 }
 
 /// One mission's draws: its prior, the target and the sensor seed.
@@ -269,7 +269,7 @@ pub fn fly(
         belief = belief.with_pyramid(grid);
     }
     let start = start_cell(grid);
-    let mut p = planner.build(grid, &belief, start, scenario.kinematics);
+    let mut p = planner.build(grid, &belief, start);
     let sensor = SimSensor {
         truth: scenario.sensor,
         seed: draw.sensor_seed,

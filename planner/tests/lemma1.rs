@@ -52,7 +52,7 @@ fn simulate(e_d: f64, e_f: f64, delta_f: f64) -> (f64, f64, f64, usize) {
         let mut target_rng = rand_chacha::ChaCha8Rng::seed_from_u64(mix64(i));
         let target = prior.sample(&mut target_rng);
         let mut belief = Belief::new(&grid, &prior, sensor, 1);
-        let mut naive = PlannerKind::Naive.build(&grid, &belief, 0, params.kinematics);
+        let mut naive = PlannerKind::Naive.build(&grid, &belief, 0);
         let sim_sensor = SimSensor {
             truth: sensor,
             seed: mix64(i ^ 0xabcdef),

@@ -80,17 +80,9 @@ impl GainRate {
         bounds: ((usize, usize), (usize, usize)),
     ) -> f64 {
         let grid = state.grid;
-        let (c, r) = grid.col_row(cell);
-        let ((c0, c1), (r0, r1)) = bounds;
-        let gap = |v: usize, lo: usize, hi: usize| {
-            if v < lo {
-                lo - v
-            } else {
-                v.saturating_sub(hi - 1)
-            }
-        };
-        let dx = gap(c, c0, c1) as f64 * grid.cell_w;
-        let dy = gap(r, r0, r1) as f64 * grid.cell_h;
+        let (gc, gr) = grid.gap_to_block(cell, bounds.0, bounds.1);
+        let dx = gc as f64 * grid.cell_w;
+        let dy = gr as f64 * grid.cell_h;
         (dx * dx + dy * dy).sqrt() / state.kinematics.speed_mps
     }
 

@@ -205,14 +205,6 @@ fn coords(grid: &Grid, cell: CellId) -> Vector2<f64> {
     Vector2::new(c as f64, r as f64)
 }
 
-/// King-move distance between two cells.
-#[inline]
-fn chebyshev(grid: &Grid, a: CellId, b: CellId) -> usize {
-    let (ac, ar) = grid.col_row(a);
-    let (bc, br) = grid.col_row(b);
-    ac.abs_diff(bc).max(ar.abs_diff(br))
-}
-
 /// Finds the modes of `values` (one per cell of `grid`) by 8-neighbour hill climbing, as
 /// `CountDistModes.cs` does: each cell climbs to its highest strictly higher neighbour (ties to
 /// the first in [`NEIGHBOUR_OFFSETS`] order); a connected set of equal cells none of which has a
@@ -576,13 +568,13 @@ impl Sim<'_> {
         let cur = self.current;
         let mut cands = [(0usize, 0.0f64); 9];
         let mut n = 0;
-        let dist_now = goal.map(|g| chebyshev(self.grid, cur, g));
+        let dist_now = goal.map(|g| self.grid.king_moves(cur, g));
         for &(dc, dr) in &NEIGHBOUR_OFFSETS {
             let Some(a) = self.grid.offset(cur, dc, dr) else {
                 continue;
             };
             if let (Some(g), Some(d)) = (goal, dist_now)
-                && chebyshev(self.grid, a, g) >= d
+                && self.grid.king_moves(a, g) >= d
             {
                 continue;
             }
@@ -643,7 +635,7 @@ impl Sim<'_> {
         let mut transit = 0;
         let mut at = self.start;
         for &e in entries {
-            transit += chebyshev(self.grid, at, e);
+            transit += self.grid.king_moves(at, e);
             at = e;
         }
         let budget = horizon.saturating_sub(transit);
@@ -739,7 +731,7 @@ impl LinGoodrich {
             }
             let entry = nearest_best(grid, belief, cells.iter().copied(), current);
             let Some(entry) = entry else { continue };
-            let d = chebyshev(grid, current, entry) as f64;
+            let d = grid.king_moves(current, entry) as f64;
             let distance_factor = (t / (d + 1.0)).log10().max(MIN_DISTANCE_FACTOR);
             let sigma = self.components[k].sigma_product().max(CELL_VARIANCE);
             scored.push((distance_factor * mass / sigma, k, entry));
@@ -751,7 +743,7 @@ impl LinGoodrich {
         let mut at = current;
         while !scored.is_empty() {
             let i = (0..scored.len())
-                .min_by_key(|&i| (chebyshev(grid, at, scored[i].2), i))
+                .min_by_key(|&i| (grid.king_moves(at, scored[i].2), i))
                 .expect("the list is not empty");
             let (_, _, e) = scored.remove(i);
             entries.push(e);
@@ -823,7 +815,7 @@ fn nearest_best(
         .fold(f64::NEG_INFINITY, f64::max);
     cells
         .filter(|&c| belief.p(c) >= best * (1.0 - TIE_QUANTUM))
-        .min_by_key(|&c| (chebyshev(grid, from, c), c))
+        .min_by_key(|&c| (grid.king_moves(from, c), c))
 }
 
 impl Planner for LinGoodrich {
@@ -832,7 +824,7 @@ impl Planner for LinGoodrich {
     }
 
     fn next_cell(&mut self, state: &SearchState<'_>) -> CellId {
-        let flyable = |c: CellId| chebyshev(state.grid, state.current, c) <= 1;
+        let flyable = |c: CellId| state.grid.king_moves(state.current, c) <= 1;
         if self.plan.get(self.next).is_none_or(|&c| !flyable(c)) {
             self.replan(state);
         }
@@ -883,7 +875,7 @@ mod tests {
     }
 
     fn is_king_move(grid: &Grid, a: CellId, b: CellId) -> bool {
-        chebyshev(grid, a, b) <= 1
+        grid.king_moves(a, b) <= 1
     }
 
     /// Flies `steps` looks with "nothing seen" after each, returning the path.
@@ -1090,7 +1082,7 @@ mod tests {
         let near = path
             .iter()
             .filter(|&&c| {
-                chebyshev(&grid, c, grid.id(6, 6)) <= 4 || chebyshev(&grid, c, grid.id(23, 22)) <= 4
+                grid.king_moves(c, grid.id(6, 6)) <= 4 || grid.king_moves(c, grid.id(23, 22)) <= 4
             })
             .count();
         assert!(near >= 70, "{near} of 100 looks near the peaks");
@@ -1100,7 +1092,7 @@ mod tests {
             .iter()
             .copied()
             .filter(|&c| {
-                chebyshev(&grid, c, grid.id(6, 6)) <= 2 || chebyshev(&grid, c, grid.id(23, 22)) <= 2
+                grid.king_moves(c, grid.id(6, 6)) <= 2 || grid.king_moves(c, grid.id(23, 22)) <= 2
             })
             .collect();
         covered.sort_unstable();
@@ -1208,7 +1200,7 @@ mod tests {
             for m in 0..30u64 {
                 let target = prior.sample(&mut rng);
                 let mut belief = Belief::new(&grid, &prior, truth, kind.region_w());
-                let mut planner = kind.build(&grid, &belief, 0, params.kinematics);
+                let mut planner = kind.build(&grid, &belief, 0);
                 let mut path = Vec::new();
                 let sensor = SimSensor {
                     truth,
@@ -1295,7 +1287,7 @@ mod tests {
                     let target = prior.sample(&mut rng);
                     let mut belief = Belief::new(&grid, &prior, sensor, kind.region_w());
                     let build = std::time::Instant::now();
-                    let mut planner = kind.build(&grid, &belief, 0, params.kinematics);
+                    let mut planner = kind.build(&grid, &belief, 0);
                     build_s += build.elapsed().as_secs_f64();
                     let s = SimSensor {
                         truth: sensor,

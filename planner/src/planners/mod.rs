@@ -83,20 +83,7 @@ pub enum PlannerKind {
     /// Lin & Goodrich 2014: TopTwo/TopN over a GMM of the prior with LHC-GW-CONV paths,
     /// re-planned every horizon on the current belief (see [`LinGoodrich`]; defaults in
     /// [`PlannerKind::lin_goodrich`]).
-    LinGoodrich {
-        /// Components visited per plan (2: TopTwo).
-        top_n: usize,
-        /// Most Gaussian components fitted.
-        max_components: usize,
-        /// Side K of the K×K tie-breaking convolution.
-        kernel: usize,
-        /// Global-warming flood levels tried per plan.
-        gw_levels: usize,
-        /// Time shares tried for the first component.
-        splits: usize,
-        /// Plan horizon T in steps; `None`: 2·max(cols, rows).
-        horizon: Option<usize>,
-    },
+    LinGoodrich(LinGoodrichParams),
 }
 
 impl PlannerKind {
@@ -106,7 +93,7 @@ impl PlannerKind {
             PlannerKind::Naive => "naive".into(),
             PlannerKind::Zigzag => "zigzag".into(),
             PlannerKind::Windowing { w } => format!("windowing-w{w}"),
-            PlannerKind::LinGoodrich { .. } => "lin-goodrich".into(),
+            PlannerKind::LinGoodrich(_) => "lin-goodrich".into(),
             PlannerKind::GainRate { .. } => "gain-rate".into(),
         }
     }
@@ -127,15 +114,7 @@ impl PlannerKind {
     /// Lin & Goodrich with the default parameters of [`LinGoodrichParams`]: TopTwo, at most 8
     /// components, 5×5 kernel, 4 flood levels, 5 time splits, horizon 2·max(cols, rows).
     pub fn lin_goodrich() -> PlannerKind {
-        let p = LinGoodrichParams::default();
-        PlannerKind::LinGoodrich {
-            top_n: p.top_n,
-            max_components: p.max_components,
-            kernel: p.kernel,
-            gw_levels: p.gw_levels,
-            splits: p.splits,
-            horizon: p.horizon,
-        }
+        PlannerKind::LinGoodrich(LinGoodrichParams::default())
     }
 
     /// The W×W region size the belief must maintain sums for.
@@ -147,37 +126,13 @@ impl PlannerKind {
     }
 
     /// A fresh planner for one mission that starts at `start` with the prior in `belief`.
-    pub fn build(
-        &self,
-        grid: &Grid,
-        belief: &Belief,
-        start: CellId,
-        kinematics: Kinematics,
-    ) -> Box<dyn Planner> {
-        let _ = kinematics;
+    pub fn build(&self, grid: &Grid, belief: &Belief, start: CellId) -> Box<dyn Planner> {
         match self {
             PlannerKind::Naive => Box::new(Naive::new(belief)),
             PlannerKind::Zigzag => Box::new(Zigzag::new(grid, start)),
             PlannerKind::Windowing { w } => Box::new(Windowing::new(grid, *w)),
             PlannerKind::GainRate { depth, far } => Box::new(GainRate::new(*depth, *far)),
-            &PlannerKind::LinGoodrich {
-                top_n,
-                max_components,
-                kernel,
-                gw_levels,
-                splits,
-                horizon,
-            } => {
-                let params = LinGoodrichParams {
-                    top_n,
-                    max_components,
-                    kernel,
-                    gw_levels,
-                    splits,
-                    horizon,
-                };
-                Box::new(LinGoodrich::new(grid, belief, params))
-            }
+            PlannerKind::LinGoodrich(params) => Box::new(LinGoodrich::new(grid, belief, *params)),
         }
     }
 }

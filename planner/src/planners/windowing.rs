@@ -40,13 +40,6 @@ use super::{Planner, SearchState};
 use crate::belief::{Belief, RegionId, RegionLayout};
 use crate::grid::{CellId, Grid, NEIGHBOUR_OFFSETS};
 
-/// King moves (Chebyshev distance in cells) between two cells.
-fn king_moves(grid: &Grid, a: CellId, b: CellId) -> usize {
-    let (ac, ar) = grid.col_row(a);
-    let (bc, br) = grid.col_row(b);
-    ac.abs_diff(bc).max(ar.abs_diff(br))
-}
-
 /// The windowing planner with window W.
 pub struct Windowing {
     w: usize,
@@ -122,16 +115,9 @@ impl Windowing {
 
     /// Cells between the current cell and the nearest cell of `region`, in king moves.
     fn cells_to_region(&self, grid: &Grid, cell: CellId, region: RegionId) -> usize {
-        let ((c0, c1), (r0, r1)) = self.layout.cell_bounds(region, grid);
-        let (c, r) = grid.col_row(cell);
-        let gap = |v: usize, lo: usize, hi: usize| {
-            if v < lo {
-                lo - v
-            } else {
-                v.saturating_sub(hi - 1)
-            }
-        };
-        gap(c, c0, c1).max(gap(r, r0, r1))
+        let (cols, rows) = self.layout.cell_bounds(region, grid);
+        let (dc, dr) = grid.gap_to_block(cell, cols, rows);
+        dc.max(dr)
     }
 
     /// Eq. `minimizeT` for the run starting at `first` in direction `(dc, dr)`.
@@ -223,7 +209,7 @@ impl Planner for Windowing {
                 continue;
             }
             let (score, mass) = self.run_score(state, a, (dc, dr), in_target.then_some(target));
-            candidates[count] = (score, a, mass, king_moves(grid, a, seek));
+            candidates[count] = (score, a, mass, grid.king_moves(a, seek));
             count += 1;
         }
         let lowest = |c: &mut dyn Iterator<Item = &(f64, CellId, f64, usize)>| {
@@ -242,7 +228,7 @@ impl Planner for Windowing {
             .map_or(0.0, |c| c.2);
         if in_target && current != seek && best_mass < seek_p {
             // No run holds as much as the region's best cell: step towards that cell.
-            let here = king_moves(grid, current, seek);
+            let here = grid.king_moves(current, seek);
             best = lowest(&mut candidates.iter().filter(|c| c.3 < here)).or(best);
         }
         let next = best.map_or(current, |(_, a)| a);
