@@ -1,0 +1,211 @@
+//! Integration tests on the shipped models (`models/*.onnx`) and image sample (`data-sample/`),
+//! through ONNX Runtime. Needs the runtime library: run `. scripts/setup.sh` first.
+
+use detector::dataset::{OwnedImage, list_class_folders};
+use detector::{ConfusionMatrix, Detector, DetectorError, DetectorOptions};
+use messages::{FrameRef, PixelFormat};
+use std::path::{Path, PathBuf};
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("crate lies in the workspace")
+        .to_path_buf()
+}
+
+fn model(name: &str) -> PathBuf {
+    repo().join("models").join(format!("{name}.onnx"))
+}
+
+/// Classifies every image of `data-sample/<dir>` and returns the confusion matrix.
+fn eval_sample(name: &str, dir: &str) -> ConfusionMatrix {
+    let mut det = Detector::load(&model(name)).expect("load shipped model");
+    let classes = det.card().classes.clone();
+    let samples = list_class_folders(&repo().join("data-sample").join(dir), &classes)
+        .expect("list data-sample");
+    let mut cm = ConfusionMatrix::new(&classes);
+    for s in &samples {
+        let img = OwnedImage::open(&s.path).expect("decode sample image");
+        let c = det
+            .classify(&img.frame().expect("frame"))
+            .expect("classify");
+        cm.add(s.class_index, c.class_index);
+    }
+    eprintln!("{name} on data-sample/{dir}:\n{}", cm.report());
+    cm
+}
+
+#[test]
+fn fire_model_classifies_the_sample_well_above_chance() {
+    let cm = eval_sample("fire", "fire");
+    assert_eq!(cm.total(), 60);
+    // Chance is 1/3; a random classifier reaches 0.6 on 60 images with probability < 1e-4.
+    assert!(cm.accuracy() >= 0.6, "accuracy {}", cm.accuracy());
+}
+
+#[test]
+fn sar_model_classifies_the_sample_well_above_chance() {
+    let cm = eval_sample("sar", "sar");
+    assert_eq!(cm.total(), 100);
+    // Chance is 1/2 (50 + 50 tiles); a random classifier reaches 0.7 with probability < 1e-4.
+    assert!(cm.accuracy() >= 0.7, "accuracy {}", cm.accuracy());
+}
+
+#[test]
+fn baselines_load_and_beat_chance() {
+    let cm = eval_sample("fire_cnn", "fire");
+    assert!(cm.accuracy() >= 0.5, "fire_cnn accuracy {}", cm.accuracy());
+    let cm = eval_sample("sar_cnn", "sar");
+    assert!(cm.accuracy() >= 0.6, "sar_cnn accuracy {}", cm.accuracy());
+}
+
+/// The Rust preprocessing + ONNX Runtime must agree with the Python reference (Pillow resize,
+/// onnxruntime) that `training/reference.py` wrote into each card.
+#[test]
+fn rust_pipeline_matches_the_python_reference_outputs() {
+    for name in ["fire", "sar", "fire_cnn", "sar_cnn"] {
+        let card_text =
+            std::fs::read_to_string(model(name).with_extension("json")).expect("read card");
+        let card: serde_json::Value = serde_json::from_str(&card_text).expect("card JSON");
+        let refs = card["reference_outputs"]
+            .as_array()
+            .unwrap_or_else(|| panic!("{name}.json has no reference_outputs"));
+        assert!(refs.len() >= 4, "{name}: too few references");
+        let mut det = Detector::load(&model(name)).expect("load");
+        let mut worst = 0f32;
+        for r in refs {
+            let file = repo().join(r["file"].as_str().expect("file"));
+            let want: Vec<f32> = r["probabilities"]
+                .as_array()
+                .expect("probabilities")
+                .iter()
+                .map(|v| v.as_f64().expect("number") as f32)
+                .collect();
+            let img = OwnedImage::open(&file).expect("decode");
+            let got = det
+                .classify(&img.frame().expect("frame"))
+                .expect("classify");
+            for (a, b) in got.probabilities.iter().zip(&want) {
+                worst = worst.max((a - b).abs());
+            }
+        }
+        eprintln!("{name}: largest probability difference to the Python reference {worst:.4}");
+        // Pillow and fast_image_resize round differently; anything structural (channel order,
+        // normalisation, layout) gives differences of 0.1 and more.
+        assert!(worst < 0.03, "{name}: largest difference {worst}");
+    }
+}
+
+fn card_with(name: &str, edit: impl Fn(&mut serde_json::Value)) -> PathBuf {
+    let text = std::fs::read_to_string(model(name).with_extension("json")).expect("read card");
+    let mut v: serde_json::Value = serde_json::from_str(&text).expect("card JSON");
+    edit(&mut v);
+    let p = std::env::temp_dir().join(format!(
+        "detector-card-{}-{name}-{}.json",
+        std::process::id(),
+        rand_suffix()
+    ));
+    std::fs::write(&p, serde_json::to_string(&v).expect("serialise")).expect("write card");
+    p
+}
+
+fn rand_suffix() -> u64 {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static N: AtomicU64 = AtomicU64::new(0);
+    N.fetch_add(1, Ordering::Relaxed)
+}
+
+fn load_with_card(name: &str, card: &Path) -> Result<Detector, DetectorError> {
+    Detector::load_with(
+        &model(name),
+        &DetectorOptions {
+            card: Some(card.to_path_buf()),
+            threads: Some(1),
+        },
+    )
+}
+
+#[test]
+fn input_shape_mismatch_is_refused_with_a_clear_error() {
+    let card = card_with("fire", |v| v["input"]["height"] = 128.into());
+    let err = load_with_card("fire", &card).expect_err("must refuse");
+    let msg = err.to_string();
+    assert!(matches!(err, DetectorError::ShapeMismatch { .. }), "{msg}");
+    assert!(
+        msg.contains("[?, 3, 256, 512]") && msg.contains("[batch, 3, 128, 512]"),
+        "{msg}"
+    );
+    let _ = std::fs::remove_file(card);
+}
+
+#[test]
+fn class_count_mismatch_is_refused() {
+    // The SAR model has two outputs; a card with three classes does not fit it.
+    let card = card_with("sar", |v| {
+        v["classes"] = serde_json::json!(["person", "dog", "spare"]);
+    });
+    let err = load_with_card("sar", &card).expect_err("must refuse");
+    assert!(err.to_string().contains("output"), "{err}");
+    let _ = std::fs::remove_file(card);
+}
+
+#[test]
+fn wrong_input_name_is_refused() {
+    let card = card_with("sar", |v| v["input"]["name"] = "pixels".into());
+    let err = load_with_card("sar", &card).expect_err("must refuse");
+    assert!(err.to_string().contains("\"pixels\""), "{err}");
+    let _ = std::fs::remove_file(card);
+}
+
+#[test]
+fn missing_model_file_is_reported() {
+    let card = model("fire").with_extension("json");
+    let err = Detector::load_with(
+        &repo().join("models/nonexistent.onnx"),
+        &DetectorOptions {
+            card: Some(card),
+            threads: None,
+        },
+    )
+    .expect_err("must fail");
+    assert!(err.to_string().contains("nonexistent.onnx"), "{err}");
+}
+
+#[test]
+fn every_pixel_format_and_camera_size_classifies() {
+    for name in ["fire", "sar"] {
+        let mut det = Detector::load(&model(name)).expect("load");
+        for format in PixelFormat::ALL {
+            for (w, h) in [(640u32, 512u32), (1920, 1080), (100, 37)] {
+                let px = detector::bench::synthetic_frame(w, h, format, 3);
+                let f = FrameRef::packed(w, h, format, &px).expect("frame");
+                let c = det.classify(&f).expect("classify");
+                let sum: f32 = c.probabilities.iter().sum();
+                assert!((sum - 1.0).abs() < 1e-4, "{name} {format} {w}x{h}: {sum}");
+                assert_eq!(c.probabilities.len(), det.card().classes.len());
+            }
+        }
+    }
+}
+
+#[test]
+fn gray_and_rgb_versions_of_a_gray_image_agree() {
+    // A thermal tile sent as RGB (three equal channels) must classify like the Gray8 original.
+    let mut det = Detector::load(&model("sar")).expect("load");
+    let dir = repo().join("data-sample/sar/person");
+    let mut files: Vec<_> = std::fs::read_dir(&dir)
+        .expect("list")
+        .map(|e| e.expect("entry").path())
+        .collect();
+    files.sort();
+    let img = OwnedImage::open(&files[0]).expect("decode");
+    assert_eq!(img.format, PixelFormat::Gray8);
+    let rgb: Vec<u8> = img.pixels.iter().flat_map(|&v| [v, v, v]).collect();
+    let a = det.classify(&img.frame().expect("frame")).expect("gray");
+    let b = det
+        .classify(&FrameRef::packed(img.width, img.height, PixelFormat::Rgb8, &rgb).expect("frame"))
+        .expect("rgb");
+    for (x, y) in a.probabilities.iter().zip(&b.probabilities) {
+        assert!((x - y).abs() < 1e-3, "{a:?} vs {b:?}");
+    }
+}
