@@ -146,6 +146,11 @@ pub struct Belief {
     total: f64,
     regions: RegionLayout,
     region_sums: Vec<f64>,
+    /// Tournament tree over the region sums: `region_best[1]` is the region of largest mass,
+    /// node k holds the better of nodes 2k and 2k+1 (ties to the lower index), leaves start at
+    /// `region_leaves`. Kept up to date in O(log R) per update.
+    region_best: Vec<RegionId>,
+    region_leaves: usize,
     miss_ratio: f64,
     sensor: SensorModel,
     /// Upper bound of the absolute rounding error accumulated in `total` and the region sums.
@@ -167,6 +172,8 @@ impl Belief {
             weights: prior.probabilities().to_vec(),
             total: 1.0,
             region_sums: vec![0.0; regions.len()],
+            region_best: vec![0; 2 * regions.len().next_power_of_two()],
+            region_leaves: regions.len().next_power_of_two(),
             regions,
             miss_ratio: sensor.miss_ratio(),
             sensor,
@@ -214,6 +221,56 @@ impl Belief {
     #[inline]
     pub fn region_p(&self, region: RegionId) -> f64 {
         self.region_sums[region] / self.total
+    }
+
+    /// Unnormalised weight of a region (`region_p = region_weight / total_weight`): for
+    /// comparisons between regions without a division each.
+    #[inline]
+    pub fn region_weight(&self, region: RegionId) -> f64 {
+        self.region_sums[region]
+    }
+
+    /// The region of largest probability (ties to the lowest index), in O(1).
+    #[inline]
+    pub fn best_region(&self) -> RegionId {
+        self.region_best[1]
+    }
+
+    /// The better of two regions for the tournament (padding leaves hold `usize::MAX`).
+    #[inline]
+    fn better_region(&self, a: RegionId, b: RegionId) -> RegionId {
+        match (self.region_sums.get(a), self.region_sums.get(b)) {
+            (Some(wa), Some(wb)) if wb > wa => b,
+            (Some(_), _) => a,
+            _ => b,
+        }
+    }
+
+    fn update_region_best(&mut self, region: RegionId) {
+        let mut node = (self.region_leaves + region) / 2;
+        while node >= 1 {
+            self.region_best[node] =
+                self.better_region(self.region_best[2 * node], self.region_best[2 * node + 1]);
+            node /= 2;
+        }
+    }
+
+    fn rebuild_region_best(&mut self) {
+        let leaves = self.region_leaves;
+        for i in 0..leaves {
+            self.region_best[leaves + i] = if i < self.region_sums.len() {
+                i
+            } else {
+                usize::MAX
+            };
+        }
+        for node in (1..leaves).rev() {
+            self.region_best[node] =
+                self.better_region(self.region_best[2 * node], self.region_best[2 * node + 1]);
+        }
+        if leaves == 1 {
+            self.region_best[1] = 0;
+        }
     }
 
     /// The W×W region layout.
@@ -266,7 +323,9 @@ impl Belief {
         let old_total = self.total;
         self.weights[cell] = new;
         self.total += delta;
-        self.region_sums[self.regions.region_of(cell)] += delta;
+        let region = self.regions.region_of(cell);
+        self.region_sums[region] += delta;
+        self.update_region_best(region);
         if let Some(pyramid) = &mut self.pyramid {
             pyramid.set(cell, old, new);
         }
@@ -295,6 +354,7 @@ impl Belief {
         for (cell, w) in self.weights.iter().enumerate() {
             self.region_sums[self.regions.region_of(cell)] += w;
         }
+        self.rebuild_region_best();
         self.error_bound = self.weights.len() as f64 * f64::EPSILON * total;
         if let Some(pyramid) = &mut self.pyramid {
             pyramid.rebuild(&self.weights);
@@ -398,6 +458,27 @@ mod tests {
             let sum: f64 = belief.probabilities().iter().sum();
             assert!((sum - 1.0).abs() < SUM_TOLERANCE, "sum {sum}");
         }
+    }
+
+    #[test]
+    fn best_region_tracks_the_largest_region_sum() {
+        let grid = Grid::new(7, 5, 1.0, 1.0);
+        let prior = random_prior(&grid, 9);
+        let mut belief = Belief::new(&grid, &prior, SensorModel::new(0.1, 0.0).unwrap(), 2);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
+        for _ in 0..300 {
+            belief.observe_nothing(rng.gen_range(0..grid.len()));
+            let brute = (0..belief.regions().len()).fold(0, |b, r| {
+                if belief.region_weight(r) > belief.region_weight(b) {
+                    r
+                } else {
+                    b
+                }
+            });
+            assert_eq!(belief.best_region(), brute);
+        }
+        let one = Belief::new(&grid, &prior, SensorModel::new(0.1, 0.0).unwrap(), 10);
+        assert_eq!(one.best_region(), 0);
     }
 
     #[test]

@@ -70,13 +70,7 @@ impl Windowing {
     fn choose_region(&self, grid: &Grid, belief: &Belief, current: CellId) -> RegionId {
         let layout = &self.layout;
         let rc = layout.region_of(current);
-        let r_max = (0..layout.len()).fold(0, |best, r| {
-            if belief.region_p(r) > belief.region_p(best) {
-                r
-            } else {
-                best
-            }
-        });
+        let r_max = belief.best_region();
         if r_max == rc {
             return rc;
         }
@@ -90,7 +84,7 @@ impl Windowing {
             .iter()
             .filter_map(|&(dc, dr)| neighbour(dc, dr))
             .fold(None, |best: Option<RegionId>, r| match best {
-                Some(b) if belief.region_p(b) >= belief.region_p(r) => Some(b),
+                Some(b) if belief.region_weight(b) >= belief.region_weight(r) => Some(b),
                 _ => Some(r),
             })
             .expect("a region other than R_c exists, so R_c has a neighbour");
