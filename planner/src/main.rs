@@ -108,6 +108,9 @@ fn bench(args: BenchArgs) -> Result<()> {
     if args.missions == 0 {
         bail!("--missions must be at least 1");
     }
+    if args.window == 0 {
+        bail!("--window must be at least 1 cell");
+    }
     let names = if args.scenarios.is_empty() {
         vec!["paper-gmm".to_owned(), "paper-gu".to_owned()]
     } else {
