@@ -68,6 +68,18 @@ def main():
                 out.append(f"**{name}{label}** (`detector eval`, {ev['dataset'].replace('/work/shared/data/', 'data/')}; e_d {ev['e_d']:.3f}, e_f {ev['e_f']:.3f})\n")
                 out.append(per_class_table(ev))
                 out.append("")
+    for b in sorted(RES.glob("bench_*.json")):
+        rows = json.loads(b.read_text())
+        out.append(f"**{b.stem}** (`detector bench`, {rows[0]['format']} frames)\n")
+        out.append("| frame | preprocess p50 / p90 / p99 ms | preprocess /s | classify p50 / p90 / p99 ms | classified frames/s |")
+        out.append("|---|---|---|---|---|")
+        for r in rows:
+            p, c = r["preprocess"], r["classify"]
+            out.append(
+                f"| {r['width']}x{r['height']} | {p['p50_ms']:.2f} / {p['p90_ms']:.2f} / {p['p99_ms']:.2f} | {p['per_second']:.0f} | "
+                f"{c['p50_ms']:.2f} / {c['p90_ms']:.2f} / {c['p99_ms']:.2f} | {c['per_second']:.1f} |"
+            )
+        out.append("")
     print("\n".join(out))
 
 
