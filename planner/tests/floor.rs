@@ -71,9 +71,11 @@ fn no_flyable_sequence_beats_the_floor_without_false_alarms() {
         floor_costs[0] = KIN.hover_s;
         let floor = expected_truncated_time(prior.probabilities(), e_d, &floor_looks, &floor_costs);
 
-        // Every sequence of `horizon` looks flown from cell 0 with its real flight times.
+        // Every sequence of `horizon` looks from cell 0: flown with its real flight times when
+        // it never repeats a cell back to back, and charged the floor's own costs in any case.
         let m = grid.len();
         let mut best = f64::INFINITY;
+        let mut best_jumping = f64::INFINITY;
         let mut seq = vec![0usize; horizon];
         for code in 0..m.pow(horizon as u32) {
             let mut x = code;
@@ -81,6 +83,8 @@ fn no_flyable_sequence_beats_the_floor_without_false_alarms() {
                 *s = x % m;
                 x /= m;
             }
+            let p = prior.probabilities();
+            best_jumping = best_jumping.min(expected_truncated_time(p, e_d, &seq, &floor_costs));
             if seq.windows(2).any(|w| w[0] == w[1]) {
                 continue;
             }
@@ -93,12 +97,7 @@ fn no_flyable_sequence_beats_the_floor_without_false_alarms() {
                     t
                 })
                 .collect();
-            best = best.min(expected_truncated_time(
-                prior.probabilities(),
-                e_d,
-                &seq,
-                &costs,
-            ));
+            best = best.min(expected_truncated_time(p, e_d, &seq, &costs));
         }
         assert!(
             best >= floor - 1e-9,
@@ -106,20 +105,6 @@ fn no_flyable_sequence_beats_the_floor_without_false_alarms() {
         );
         // The greedy choice is optimal in the model it charges: jumping at the floor's costs,
         // no sequence (repeats included) does better.
-        let mut best_jumping = f64::INFINITY;
-        for code in 0..m.pow(horizon as u32) {
-            let mut x = code;
-            for s in seq.iter_mut() {
-                *s = x % m;
-                x /= m;
-            }
-            best_jumping = best_jumping.min(expected_truncated_time(
-                prior.probabilities(),
-                e_d,
-                &seq,
-                &floor_costs,
-            ));
-        }
         assert!(
             (best_jumping - floor).abs() < 1e-9,
             "seed {seed}: greedy {floor} vs optimum {best_jumping}"
