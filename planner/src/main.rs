@@ -252,12 +252,11 @@ fn print_table(
         .iter()
         .position(|p| *p == PlannerKind::Zigzag)
         .map(|i| summaries[i].mean_time_s);
-    let paper_row = |name: &str| {
-        let base = name.split("-w").next().unwrap_or(name);
+    let paper_row = |family: &str| {
         scenario
             .paper
             .as_ref()
-            .and_then(|p| p.rows.iter().find(|r| r.0 == base).cloned())
+            .and_then(|p| p.rows.iter().find(|r| r.0 == family).cloned())
     };
     let paper_zigzag = paper_row("zigzag").map(|r| r.1);
     println!(
@@ -275,10 +274,14 @@ fn print_table(
         "median s"
     );
     let fmt_opt = |v: Option<f64>, prec: usize| v.map_or("-".to_owned(), |v| format!("{v:.prec$}"));
-    let rows = std::iter::once(("floor".to_owned(), floor))
-        .chain(planners.iter().map(|k| k.name()).zip(summaries));
-    for (name, s) in rows {
-        let paper = paper_row(&name);
+    let rows = std::iter::once(("floor".to_owned(), "floor", floor)).chain(
+        planners
+            .iter()
+            .zip(summaries)
+            .map(|(k, s)| (k.name(), k.family(), s)),
+    );
+    for (name, family, s) in rows {
+        let paper = paper_row(family);
         println!(
             "   {:<16} {:>11.0} {:>9} {:>8.3} {:>9} {:>9} {:>10.0} {:>9} {:>6.1}% {:>7} {:>9.0}",
             name,
@@ -308,7 +311,6 @@ fn select_planners(names: &[String], window: usize) -> Result<Vec<PlannerKind>> 
         PlannerKind::Windowing { w: window },
         PlannerKind::gain_rate(),
     ];
-    let base = |k: &PlannerKind| k.name().split("-w").next().unwrap_or_default().to_owned();
     if names.is_empty() {
         return Ok(all);
     }
@@ -316,10 +318,10 @@ fn select_planners(names: &[String], window: usize) -> Result<Vec<PlannerKind>> 
         .iter()
         .map(|name| {
             all.iter()
-                .find(|k| base(k) == *name)
+                .find(|k| k.family() == name)
                 .cloned()
                 .with_context(|| {
-                    let known: Vec<String> = all.iter().map(base).collect();
+                    let known: Vec<&str> = all.iter().map(PlannerKind::family).collect();
                     format!("unknown planner `{name}` (known: {})", known.join(", "))
                 })
         })

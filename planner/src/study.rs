@@ -336,7 +336,10 @@ impl PlannerSummary {
     pub fn from_outcomes(outcomes: &[MissionOutcome]) -> PlannerSummary {
         let n = outcomes.len().max(1) as f64;
         let found: Vec<&MissionOutcome> = outcomes.iter().filter(|o| o.found()).collect();
-        let nf = found.len().max(1) as f64;
+        // Mean over the found missions; NaN when none was found.
+        let mean_found = |value: &dyn Fn(&MissionOutcome) -> f64| {
+            found.iter().map(|o| value(o)).sum::<f64>() / found.len() as f64
+        };
         let mut times: Vec<f64> = found.iter().map(|o| o.time_s).collect();
         times.sort_by(f64::total_cmp);
         let median = match times.len() {
@@ -345,16 +348,8 @@ impl PlannerSummary {
             k => 0.5 * (times[k / 2 - 1] + times[k / 2]),
         };
         PlannerSummary {
-            mean_time_s: if found.is_empty() {
-                f64::NAN
-            } else {
-                found.iter().map(|o| o.time_s).sum::<f64>() / nf
-            },
-            mean_energy_kj: if found.is_empty() {
-                f64::NAN
-            } else {
-                found.iter().map(|o| o.energy_j).sum::<f64>() / nf / 1e3
-            },
+            mean_time_s: mean_found(&|o| o.time_s),
+            mean_energy_kj: mean_found(&|o| o.energy_j) / 1e3,
             found_rate: found.len() as f64 / n,
             missions: outcomes.len(),
             hit_time_limit: outcomes

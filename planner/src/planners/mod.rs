@@ -90,11 +90,20 @@ impl PlannerKind {
     /// Name used in tables, JSON and plots.
     pub fn name(&self) -> String {
         match self {
-            PlannerKind::Naive => "naive".into(),
-            PlannerKind::Zigzag => "zigzag".into(),
-            PlannerKind::Windowing { w } => format!("windowing-w{w}"),
-            PlannerKind::LinGoodrich(_) => "lin-goodrich".into(),
-            PlannerKind::GainRate { .. } => "gain-rate".into(),
+            PlannerKind::Windowing { w } => format!("{}-w{w}", self.family()),
+            _ => self.family().to_owned(),
+        }
+    }
+
+    /// The planner's name without its parameters, as on the command line and in the paper's
+    /// tables: naive, zigzag, windowing, lin-goodrich, gain-rate.
+    pub fn family(&self) -> &'static str {
+        match self {
+            PlannerKind::Naive => "naive",
+            PlannerKind::Zigzag => "zigzag",
+            PlannerKind::Windowing { .. } => "windowing",
+            PlannerKind::LinGoodrich(_) => "lin-goodrich",
+            PlannerKind::GainRate { .. } => "gain-rate",
         }
     }
 
