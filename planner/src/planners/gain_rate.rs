@@ -13,11 +13,14 @@
 //! for the flight, while a rich neighbour wins at once. It re-plans after every observation.
 //!
 //! **Candidates.** The 8 neighbours of the current cell, plus the `far` cells with the largest
-//! single-look rate `(1−e_d)·p_c / (travel + hover)` anywhere on the map, found best-first
+//! single-look rate `(1−e_d)·p_c / (travel + hover)` anywhere on the map, each at least
+//! `spacing + 1` cells (Chebyshev) from the distant candidates already taken, found best-first
 //! on the belief's [`crate::pyramid::Pyramid`]: a block's bound is its largest cell weight
 //! over the least time to reach any cell of it, so only blocks that can still hold a better
 //! cell are opened and a decision costs O(far · log M) nodes plus the rollouts, O(depth · 8)
-//! each, never a pass over the map.
+//! each, never a pass over the map. The spacing matters: without it the best-rate cells crowd
+//! into the bump the drone is already in (their flight is short), two starts a cell apart
+//! roll out nearly the same plan, and a richer bump farther away is never even scored.
 //!
 //! **Parameters.** `depth` = 12 looks: long enough that a rollout crossing exhausted cells
 //! reaches fresh mass (a 2σ Gaussian bump at 25 m altitude spans about 10–20 cells), short
@@ -25,7 +28,12 @@
 //! = 32: distant candidates are what lets the drone leave a searched patch for the right one;
 //! measured on 300 missions of `paper-gmm` / `paper-gu`, the mean time over the floor's was
 //! 1.65 / 1.27 with 2, 1.18 / 1.14 with 6, 1.13 / 1.06 with 16, 1.10 / 1.05 with 32 and
-//! 1.12 / 1.04 with 64, at a decision cost that grows linearly with `far`.
+//! 1.12 / 1.04 with 64, at a decision cost that grows linearly with `far` (all without
+//! spacing). `spacing` = 4 cells: on 2,000 missions of `paper-gmm` (seed 1, depth 12, far 32)
+//! the ratio was 1.129 with no spacing, 1.122 with 2 and 3, 1.114 with 4, 1.121 with 6 and 1.117
+//! with 9 (paired standard error of each difference about 0.006); on 1,000 missions of
+//! `paper-gu` spacing 4 took it from 1.073 to 1.059. Keeping the 8 best-rate cells unspaced
+//! beside 24 spaced ones lost most of the gain (1.124).
 
 use super::{Planner, SearchState};
 use crate::grid::{CellId, Grid, NEIGHBOUR_OFFSETS};
@@ -37,12 +45,18 @@ use std::collections::BinaryHeap;
 pub const DEFAULT_DEPTH: usize = 12;
 /// Distant candidates per decision.
 pub const DEFAULT_FAR: usize = 32;
+/// Least gap, in cells, between two distant candidates.
+pub const DEFAULT_SPACING: usize = 4;
 
 /// The gain-rate planner (see the module documentation).
 pub struct GainRate {
     depth: usize,
     far: usize,
+    spacing: usize,
 }
+
+/// Leaves the best-first search may visit per distant candidate it is asked for.
+const MAX_LEAVES_PER_CANDIDATE: usize = 16;
 
 /// A pyramid block in the best-first search, ordered by its bound.
 struct Bounded(f64, Block);
@@ -65,11 +79,13 @@ impl Ord for Bounded {
 }
 
 impl GainRate {
-    /// A planner rolling out `depth` looks for the neighbours and `far` distant candidates.
-    pub fn new(depth: usize, far: usize) -> GainRate {
+    /// A planner rolling out `depth` looks for the neighbours and `far` distant candidates,
+    /// any two of which are more than `spacing` cells apart (0: no spacing).
+    pub fn new(depth: usize, far: usize, spacing: usize) -> GainRate {
         GainRate {
             depth: depth.max(1),
             far,
+            spacing,
         }
     }
 
@@ -87,7 +103,9 @@ impl GainRate {
     }
 
     /// The `far` cells of highest single-look rate that are neither `current` nor its
-    /// neighbours, best-first over the pyramid.
+    /// neighbours, each more than `spacing` cells from those taken before, best-first over the
+    /// pyramid. Gives up after `MAX_LEAVES_PER_CANDIDATE · far` leaves, so that a flat map
+    /// where most leaves fall inside the spacing of a taken one stays cheap.
     fn far_candidates(&self, state: &SearchState<'_>, out: &mut Vec<CellId>) {
         let Some(pyramid) = state.belief.pyramid() else {
             return;
@@ -98,6 +116,8 @@ impl GainRate {
         let bound = |b: Block| {
             pyramid.max(b) / (Self::min_travel_s(state, current, pyramid.cell_bounds(b)) + hover)
         };
+        let first = out.len();
+        let mut leaves = 0;
         let mut heap = BinaryHeap::new();
         heap.push(Bounded(bound(pyramid.root()), pyramid.root()));
         while let Some(Bounded(value, b)) = heap.pop() {
@@ -105,7 +125,15 @@ impl GainRate {
                 break;
             }
             if b.level == 0 {
-                if b.col.abs_diff(cc) > 1 || b.row.abs_diff(cr) > 1 {
+                leaves += 1;
+                if leaves > MAX_LEAVES_PER_CANDIDATE * self.far {
+                    break;
+                }
+                let spaced = out[first..].iter().all(|&taken| {
+                    let (tc, tr) = state.grid.col_row(taken);
+                    tc.abs_diff(b.col) > self.spacing || tr.abs_diff(b.row) > self.spacing
+                });
+                if spaced && (b.col.abs_diff(cc) > 1 || b.row.abs_diff(cr) > 1) {
                     out.push(state.grid.id(b.col, b.row));
                 }
                 continue;
@@ -165,7 +193,7 @@ impl GainRate {
 
 impl Default for GainRate {
     fn default() -> Self {
-        GainRate::new(DEFAULT_DEPTH, DEFAULT_FAR)
+        GainRate::new(DEFAULT_DEPTH, DEFAULT_FAR, DEFAULT_SPACING)
     }
 }
 
@@ -258,11 +286,38 @@ mod tests {
         let belief =
             Belief::new(&grid, &prior, SensorModel::new(0.1, 0.0).unwrap(), 1).with_pyramid(&grid);
         let mut far = Vec::new();
-        GainRate::new(4, 2).far_candidates(&state(&grid, &belief, 0), &mut far);
+        GainRate::new(4, 2, 0).far_candidates(&state(&grid, &belief, 0), &mut far);
         assert_eq!(far.len(), 2);
         assert!(
             far.contains(&grid.id(10, 10)) && far.contains(&grid.id(3, 12)),
             "{far:?}"
         );
+    }
+
+    #[test]
+    fn spaced_far_candidates_leave_the_crowded_bump_for_the_next() {
+        let grid = Grid::new(30, 30, 30.0, 30.0);
+        let mut w = vec![0.0; grid.len()];
+        // A bump of nine rich cells near the drone and a single poorer cell far away.
+        for c in 10..13 {
+            for r in 10..13 {
+                w[grid.id(c, r)] = 5.0;
+            }
+        }
+        w[grid.id(25, 25)] = 2.0;
+        let prior = Prior::from_weights(&grid, w, "t").unwrap();
+        let belief =
+            Belief::new(&grid, &prior, SensorModel::new(0.1, 0.0).unwrap(), 1).with_pyramid(&grid);
+        let at = state(&grid, &belief, grid.id(8, 8));
+        let mut crowded = Vec::new();
+        GainRate::new(4, 2, 0).far_candidates(&at, &mut crowded);
+        assert!(
+            crowded.iter().all(|&c| grid.col_row(c).0 < 13),
+            "{crowded:?}"
+        );
+        let mut spaced = Vec::new();
+        GainRate::new(4, 2, 4).far_candidates(&at, &mut spaced);
+        assert_eq!(spaced.len(), 2);
+        assert!(spaced.contains(&grid.id(25, 25)), "{spaced:?}");
     }
 }

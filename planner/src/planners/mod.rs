@@ -79,6 +79,8 @@ pub enum PlannerKind {
         depth: usize,
         /// Distant candidates per decision, besides the 8 neighbours.
         far: usize,
+        /// Least gap between two distant candidates, cells.
+        spacing: usize,
     },
     /// Lin & Goodrich 2014: TopTwo/TopN over a GMM of the prior with LHC-GW-CONV paths,
     /// re-planned every horizon on the current belief (see [`LinGoodrich`]; defaults in
@@ -107,11 +109,13 @@ impl PlannerKind {
         }
     }
 
-    /// The gain-rate planner with its default depth and number of distant candidates.
+    /// The gain-rate planner with its default depth, number of distant candidates and their
+    /// spacing.
     pub fn gain_rate() -> PlannerKind {
         PlannerKind::GainRate {
             depth: gain_rate::DEFAULT_DEPTH,
             far: gain_rate::DEFAULT_FAR,
+            spacing: gain_rate::DEFAULT_SPACING,
         }
     }
 
@@ -140,7 +144,11 @@ impl PlannerKind {
             PlannerKind::Naive => Box::new(Naive::new(belief)),
             PlannerKind::Zigzag => Box::new(Zigzag::new(grid, start)),
             PlannerKind::Windowing { w } => Box::new(Windowing::new(grid, *w)),
-            PlannerKind::GainRate { depth, far } => Box::new(GainRate::new(*depth, *far)),
+            PlannerKind::GainRate {
+                depth,
+                far,
+                spacing,
+            } => Box::new(GainRate::new(*depth, *far, *spacing)),
             PlannerKind::LinGoodrich(params) => Box::new(LinGoodrich::new(grid, belief, *params)),
         }
     }
