@@ -239,6 +239,12 @@ mod tests {
         }
     }
 
+    /// A belief over the prior `weights`, e_d = 0.1 and e_f = 0, with the pyramid gain-rate needs.
+    fn belief_with_pyramid(grid: &Grid, weights: Vec<f64>) -> Belief {
+        let prior = Prior::from_weights(grid, weights, "t").unwrap();
+        Belief::new(grid, &prior, SensorModel::new(0.1, 0.0).unwrap(), 1).with_pyramid(grid)
+    }
+
     #[test]
     fn flies_to_distant_mass_when_neighbourhood_is_empty() {
         let grid = Grid::new(40, 40, 30.0, 30.0);
@@ -248,9 +254,7 @@ mod tests {
                 w[grid.id(c, r)] = 1.0;
             }
         }
-        let prior = Prior::from_weights(&grid, w, "t").unwrap();
-        let belief =
-            Belief::new(&grid, &prior, SensorModel::new(0.1, 0.0).unwrap(), 1).with_pyramid(&grid);
+        let belief = belief_with_pyramid(&grid, w);
         let next = GainRate::default().next_cell(&state(&grid, &belief, 0));
         let (c, r) = grid.col_row(next);
         assert!(
@@ -265,9 +269,7 @@ mod tests {
         let mut w = vec![1e-9; grid.len()];
         w[grid.id(1, 0)] = 1.0;
         w[grid.id(39, 39)] = 1.2;
-        let prior = Prior::from_weights(&grid, w, "t").unwrap();
-        let belief =
-            Belief::new(&grid, &prior, SensorModel::new(0.1, 0.0).unwrap(), 1).with_pyramid(&grid);
+        let belief = belief_with_pyramid(&grid, w);
         assert_eq!(
             GainRate::default().next_cell(&state(&grid, &belief, 0)),
             grid.id(1, 0)
@@ -282,9 +284,7 @@ mod tests {
         w[grid.id(3, 12)] = 4.0;
         w[grid.id(15, 0)] = 1.0;
         w[grid.id(1, 1)] = 9.0; // a neighbour: never a far candidate
-        let prior = Prior::from_weights(&grid, w, "t").unwrap();
-        let belief =
-            Belief::new(&grid, &prior, SensorModel::new(0.1, 0.0).unwrap(), 1).with_pyramid(&grid);
+        let belief = belief_with_pyramid(&grid, w);
         let mut far = Vec::new();
         GainRate::new(4, 2, 0).far_candidates(&state(&grid, &belief, 0), &mut far);
         assert_eq!(far.len(), 2);
@@ -305,9 +305,7 @@ mod tests {
             }
         }
         w[grid.id(25, 25)] = 2.0;
-        let prior = Prior::from_weights(&grid, w, "t").unwrap();
-        let belief =
-            Belief::new(&grid, &prior, SensorModel::new(0.1, 0.0).unwrap(), 1).with_pyramid(&grid);
+        let belief = belief_with_pyramid(&grid, w);
         let at = state(&grid, &belief, grid.id(8, 8));
         let mut crowded = Vec::new();
         GainRate::new(4, 2, 0).far_candidates(&at, &mut crowded);
