@@ -39,6 +39,9 @@ const JUMP_TO: [&str; 3] = [
     "fresh ground",
 ];
 
+/// A jump over more king moves than this counts as long: it leaves the bump or crosses it.
+const LONG_JUMP_CELLS: usize = 8;
+
 /// One mission flown by the floor and by gain-rate.
 #[derive(Default)]
 struct Mission {
@@ -50,6 +53,8 @@ struct Mission {
     moves: [f64; 4],
     flight_s: [f64; 4],
     jump_s: [f64; 3],
+    /// The part of `jump_s` spent on jumps over more than `LONG_JUMP_CELLS` cells.
+    long_jump_s: [f64; 3],
 }
 
 fn move_kind(grid: &Grid, a: CellId, b: CellId) -> usize {
@@ -102,6 +107,9 @@ fn fly(scenario: &Scenario, grid: &Grid, seed: u64, index: u64) -> Result<Missio
                 2
             };
             m.jump_s[to_kind] += flight;
+            if grid.king_moves(from, to) > LONG_JUMP_CELLS {
+                m.long_jump_s[to_kind] += flight;
+            }
         }
         seen.insert(to);
     }
@@ -164,8 +172,9 @@ fn main() -> Result<()> {
     }
     for (k, name) in JUMP_TO.iter().enumerate() {
         println!(
-            "  jumps to {name}: {:.3} s per look",
-            sum(&|m| m.jump_s[k]) / planner_looks
+            "  jumps to {name}: {:.3} s per look, {:.3} s of it over more than {LONG_JUMP_CELLS} cells",
+            sum(&|m| m.jump_s[k]) / planner_looks,
+            sum(&|m| m.long_jump_s[k]) / planner_looks
         );
     }
     let mut by_floor: Vec<&Mission> = missions.iter().collect();
