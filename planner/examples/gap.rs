@@ -180,17 +180,24 @@ fn main() -> Result<()> {
     let mut by_floor: Vec<&Mission> = missions.iter().collect();
     by_floor.sort_by(|a, b| a.floor_s.total_cmp(&b.floor_s));
     let tenth = (by_floor.len() / 10).max(1);
-    println!("  by decile of the floor's time: ratio, share of the excess time");
+    println!(
+        "  by decile of the floor's time: ratio, share of the excess time, looks ratio, time per look"
+    );
     let excess = planner_s - floor_s;
     for (d, chunk) in by_floor.chunks(tenth).take(10).enumerate() {
         let f: f64 = chunk.iter().map(|m| m.floor_s).sum();
         let g: f64 = chunk.iter().map(|m| m.planner_s).sum();
+        let fl: f64 = chunk.iter().map(|m| m.floor_looks).sum();
+        let gl: f64 = chunk.iter().map(|m| m.planner_looks).sum();
         println!(
-            "    {:>2}: floor {:8.0} s  ratio {:.3}  excess {:5.1} %",
+            "    {:>2}: floor {:8.0} s  ratio {:.3}  excess {:5.1} %  looks {:.3}  {:.2} s/look against {:.2}",
             d + 1,
             f / chunk.len() as f64,
             g / f,
-            100.0 * (g - f) / excess
+            100.0 * (g - f) / excess,
+            gl / fl,
+            g / gl,
+            f / fl
         );
     }
     Ok(())
