@@ -22,6 +22,15 @@
 //! into the bump the drone is already in (their flight is short), two starts a cell apart
 //! roll out nearly the same plan, and a richer bump farther away is never even scored.
 //!
+//! **Band.** The rollouts value a look at `min(p, band · p_max)`, `p_max` being the
+//! probability of the map's best cell: the cells within `band` of the best count as equally
+//! rich, so among them the plan takes the cheapest to reach. Their order matters little (they
+//! are within 30 % of each other at `band` = 0.7), while following it exactly costs turns and
+//! jumps on every pass, which the floor never pays. On 2,000 missions of `paper-gmm` the ratio to the
+//! floor moved by −0.010, −0.014, −0.015, −0.011 and −0.001 at `band` 0.6, 0.65, 0.7, 0.75
+//! and 0.8 (paired standard error about 0.005), all from less flight per look; at 0.4 it lost
+//! 0.011 on 1,000 missions (more looks). On 1,000 missions of `paper-gu`, 0.7 gained 0.013.
+//!
 //! **Parameters.** `depth` = 12 looks: long enough that a rollout crossing exhausted cells
 //! reaches fresh mass (a 2σ Gaussian bump at 25 m altitude spans about 10–20 cells), short
 //! enough that planned updates stay close to what will happen (8 and 16 did no better). `far`
@@ -29,9 +38,9 @@
 //! measured on 300 missions of `paper-gmm` / `paper-gu`, the mean time over the floor's was
 //! 1.65 / 1.27 with 2, 1.18 / 1.14 with 6, 1.13 / 1.06 with 16, 1.10 / 1.05 with 32 and
 //! 1.12 / 1.04 with 64, at a decision cost that grows linearly with `far` (all without
-//! spacing). `spacing` = 4 cells: on 2,000 missions of `paper-gmm` (seed 1, depth 12, far 32)
-//! the ratio was 1.129 with no spacing, 1.122 with 2 and 3, 1.114 with 4, 1.121 with 6 and 1.117
-//! with 9 (paired standard error of each difference about 0.006); on 1,000 missions of
+//! spacing). `spacing` = 4 cells: on 2,000 missions of `paper-gmm` (seed 1, depth 12, far 32,
+//! no band) the ratio was 1.129 with no spacing, 1.122 with 2 and 3, 1.114 with 4, 1.121 with 6
+//! and 1.117 with 9 (paired standard error of each difference about 0.006); on 1,000 missions of
 //! `paper-gu` spacing 4 took it from 1.073 to 1.059. Keeping the 8 best-rate cells unspaced
 //! beside 24 spaced ones lost most of the gain (1.124).
 
@@ -47,12 +56,15 @@ pub const DEFAULT_DEPTH: usize = 12;
 pub const DEFAULT_FAR: usize = 32;
 /// Least gap, in cells, between two distant candidates.
 pub const DEFAULT_SPACING: usize = 4;
+/// Share of the best cell's probability above which cells count as equally rich.
+pub const DEFAULT_BAND: f64 = 0.7;
 
 /// The gain-rate planner (see the module documentation).
 pub struct GainRate {
     depth: usize,
     far: usize,
     spacing: usize,
+    band: f64,
 }
 
 /// Leaves the best-first search may visit per distant candidate it is asked for.
@@ -80,12 +92,30 @@ impl Ord for Bounded {
 
 impl GainRate {
     /// A planner rolling out `depth` looks for the neighbours and `far` distant candidates,
-    /// any two of which are more than `spacing` cells apart (0: no spacing).
+    /// any two of which are more than `spacing` cells apart (0: no spacing), with no band.
     pub fn new(depth: usize, far: usize, spacing: usize) -> GainRate {
         GainRate {
             depth: depth.max(1),
             far,
             spacing,
+            band: 1.0,
+        }
+    }
+
+    /// The same planner valuing looks at `min(p, band · p_max)` (see the module
+    /// documentation); `band` is clamped to (0, 1], and 1 values every look at its p.
+    pub fn with_band(self, band: f64) -> GainRate {
+        GainRate {
+            band: band.clamp(f64::MIN_POSITIVE, 1.0),
+            ..self
+        }
+    }
+
+    /// The probability above which a look counts as no richer: `band` times the best cell's.
+    fn value_cap(&self, state: &SearchState<'_>) -> f64 {
+        match state.belief.pyramid() {
+            Some(pyramid) if self.band < 1.0 => self.band * state.belief.p(pyramid.argmax()),
+            _ => f64::INFINITY,
         }
     }
 
@@ -144,8 +174,9 @@ impl GainRate {
         }
     }
 
-    /// Best prefix gain rate of the plan that starts by flying to `first`.
-    fn rollout_rate(&self, state: &SearchState<'_>, first: CellId) -> f64 {
+    /// Best prefix gain rate of the plan that starts by flying to `first`, each look valued
+    /// at most at `cap`.
+    fn rollout_rate(&self, state: &SearchState<'_>, first: CellId, cap: f64) -> f64 {
         let grid = state.grid;
         let belief = state.belief;
         let kin = state.kinematics;
@@ -158,10 +189,10 @@ impl GainRate {
                 .iter()
                 .find(|(c, _)| *c == cell)
                 .map_or(0, |&(_, n)| n);
-            belief.p(cell) * e_d.powi(misses)
+            (belief.p(cell) * e_d.powi(misses)).min(cap)
         };
         let mut time = kin.travel_s(grid, state.current, first) + kin.hover_s;
-        let mut gain = q * belief.p(first);
+        let mut gain = q * belief.p(first).min(cap);
         let mut best = gain / time;
         planned.push((first, 1));
         let mut at = first;
@@ -193,7 +224,7 @@ impl GainRate {
 
 impl Default for GainRate {
     fn default() -> Self {
-        GainRate::new(DEFAULT_DEPTH, DEFAULT_FAR, DEFAULT_SPACING)
+        GainRate::new(DEFAULT_DEPTH, DEFAULT_FAR, DEFAULT_SPACING).with_band(DEFAULT_BAND)
     }
 }
 
@@ -209,9 +240,10 @@ impl Planner for GainRate {
             .filter_map(|&(dc, dr)| grid.offset(state.current, dc, dr))
             .collect();
         self.far_candidates(state, &mut candidates);
+        let cap = self.value_cap(state);
         let mut best: Option<(f64, CellId)> = None;
         for &c in &candidates {
-            let rate = self.rollout_rate(state, c);
+            let rate = self.rollout_rate(state, c, cap);
             if best.is_none_or(|(r, _)| rate > r) {
                 best = Some((rate, c));
             }
@@ -273,6 +305,22 @@ mod tests {
         assert_eq!(
             GainRate::default().next_cell(&state(&grid, &belief, 0)),
             grid.id(1, 0)
+        );
+    }
+
+    #[test]
+    fn band_takes_the_cheap_step_among_cells_near_the_best() {
+        // Cells 30 m wide and 20 m tall: a step up costs 1.0 s of flight, a step right 1.5 s.
+        let grid = Grid::new(20, 20, 30.0, 20.0);
+        let mut w = vec![1e-9; grid.len()];
+        w[grid.id(11, 10)] = 1.0;
+        w[grid.id(10, 11)] = 0.8;
+        let belief = belief_with_pyramid(&grid, w);
+        let at = state(&grid, &belief, grid.id(10, 10));
+        assert_eq!(GainRate::new(12, 32, 4).next_cell(&at), grid.id(11, 10));
+        assert_eq!(
+            GainRate::new(12, 32, 4).with_band(0.7).next_cell(&at),
+            grid.id(10, 11)
         );
     }
 

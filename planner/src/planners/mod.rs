@@ -81,6 +81,8 @@ pub enum PlannerKind {
         far: usize,
         /// Least gap between two distant candidates, cells.
         spacing: usize,
+        /// Cells above this share of the best cell's probability count as equally rich.
+        band: f64,
     },
     /// Lin & Goodrich 2014: TopTwo/TopN over a GMM of the prior with LHC-GW-CONV paths,
     /// re-planned every horizon on the current belief (see [`LinGoodrich`]; defaults in
@@ -109,13 +111,14 @@ impl PlannerKind {
         }
     }
 
-    /// The gain-rate planner with its default depth, number of distant candidates and their
-    /// spacing.
+    /// The gain-rate planner with its default depth, number of distant candidates, their
+    /// spacing and its band.
     pub fn gain_rate() -> PlannerKind {
         PlannerKind::GainRate {
             depth: gain_rate::DEFAULT_DEPTH,
             far: gain_rate::DEFAULT_FAR,
             spacing: gain_rate::DEFAULT_SPACING,
+            band: gain_rate::DEFAULT_BAND,
         }
     }
 
@@ -148,7 +151,8 @@ impl PlannerKind {
                 depth,
                 far,
                 spacing,
-            } => Box::new(GainRate::new(*depth, *far, *spacing)),
+                band,
+            } => Box::new(GainRate::new(*depth, *far, *spacing).with_band(*band)),
             PlannerKind::LinGoodrich(params) => Box::new(LinGoodrich::new(grid, belief, *params)),
         }
     }
