@@ -26,10 +26,10 @@
 //! probability of the map's best cell: the cells within `band` of the best count as equally
 //! rich, so among them the plan takes the cheapest to reach. Their order matters little (they
 //! are within 30 % of each other at `band` = 0.7), while following it exactly costs turns and
-//! jumps on every pass, which the floor never pays. On 2,000 missions of `paper-gmm` the ratio to the
-//! floor moved by −0.010, −0.014, −0.015, −0.011 and −0.001 at `band` 0.6, 0.65, 0.7, 0.75
-//! and 0.8 (paired standard error about 0.005), all from less flight per look; at 0.4 it lost
-//! 0.011 on 1,000 missions (more looks). On 1,000 missions of `paper-gu`, 0.7 gained 0.013.
+//! jumps on every pass, which the floor never pays. On 2,000 missions of `paper-gmm` the ratio
+//! to the floor moved by −0.010, −0.014, −0.015, −0.011 and −0.001 at `band` 0.6, 0.65, 0.7,
+//! 0.75 and 0.8 (paired standard error about 0.005), all from less flight per look; at 0.4 it
+//! lost 0.011 on 1,000 missions (more looks). On 1,000 missions of `paper-gu`, 0.7 gained 0.013.
 //!
 //! **Parameters.** `depth` = 12 looks: long enough that a rollout crossing exhausted cells
 //! reaches fresh mass (a 2σ Gaussian bump at 25 m altitude spans about 10–20 cells), short
