@@ -12,7 +12,10 @@ pub mod mission;
 pub mod services;
 pub mod wire;
 
-pub use wire::{Detection, MapChange, MissionState, MissionStatus, Waypoint};
+pub use wire::{
+    AlertEvent, Command, CommandReply, Detection, MapChange, MissionState, MissionStatus,
+    SnapshotHeader, Waypoint,
+};
 
 use iceoryx2::prelude::ZeroCopySend;
 use serde::{Deserialize, Serialize};

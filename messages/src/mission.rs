@@ -186,6 +186,9 @@ fn default_overlap() -> f64 {
 pub enum GroundCheck {
     /// A simulated ground team answers from the simulated world after Δ_f.
     Simulated,
+    /// The ground station answers through telemetry; without a word within
+    /// `planner.verdict_wait_ms` the search goes on and the alert stays open.
+    Remote,
 }
 
 /// The planner stage.
@@ -213,10 +216,67 @@ pub struct PlannerConfig {
     /// Who answers positive detections.
     #[serde(default = "default_ground")]
     pub ground: GroundCheck,
+    /// (remote ground) How long the drone holds over a positive detection for the ground's
+    /// word before it searches on, milliseconds of wall-clock time.
+    #[serde(default = "default_verdict_wait")]
+    pub verdict_wait_ms: u64,
 }
 
 fn default_rerequest() -> u64 {
     500
+}
+fn default_verdict_wait() -> u64 {
+    30_000
+}
+
+/// TLS files of a zenoh session (PEM); mutual authentication: each side shows a certificate
+/// signed by `root_ca` and checks the other's.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TlsConfig {
+    /// The certificate authority both sides trust.
+    pub root_ca: PathBuf,
+    /// This side's certificate.
+    pub cert: PathBuf,
+    /// This side's private key.
+    pub key: PathBuf,
+}
+
+/// The telemetry stage: the bridge to the ground over zenoh.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TelemetryConfig {
+    /// First component of every zenoh key (`<prefix>/<vehicle>/…`).
+    #[serde(default = "default_prefix")]
+    pub prefix: String,
+    /// Endpoints the vehicle listens on (e.g. `tcp/127.0.0.1:7447`, `tls/0.0.0.0:7447`).
+    #[serde(default)]
+    pub listen: Vec<String>,
+    /// Endpoints it connects to (a router, or a ground station that listens).
+    #[serde(default)]
+    pub connect: Vec<String>,
+    /// Most map deltas per second sent to the ground.
+    #[serde(default = "default_map_rate")]
+    pub map_rate_hz: f64,
+    /// A command older than this when it arrives is refused as stale, seconds.
+    #[serde(default = "default_command_ttl")]
+    pub command_ttl_s: f64,
+    /// TLS with mutual authentication; required for `tls/` endpoints.
+    #[serde(default)]
+    pub tls: Option<TlsConfig>,
+    /// A zenoh access-control file (JSON5, zenoh's `access_control` section).
+    #[serde(default)]
+    pub access_control: Option<PathBuf>,
+}
+
+fn default_prefix() -> String {
+    "sar".into()
+}
+fn default_map_rate() -> f64 {
+    5.0
+}
+fn default_command_ttl() -> f64 {
+    60.0
 }
 fn default_ground() -> GroundCheck {
     GroundCheck::Simulated
@@ -309,8 +369,10 @@ fn lexically_normal(path: &Path) -> PathBuf {
     out
 }
 
-/// The stages a mission file may name.
+/// The stages every mission file names.
 pub const STAGES: [&str; 3] = ["camera", "detector", "planner"];
+/// The stages a mission file may add.
+pub const OPTIONAL_STAGES: [&str; 1] = ["telemetry"];
 
 /// A whole mission file.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -330,6 +392,9 @@ pub struct MissionFile {
     pub detector: DetectorConfig,
     /// The planner stage.
     pub planner: PlannerConfig,
+    /// The bridge to the ground; required when `[stages.telemetry]` is given.
+    #[serde(default)]
+    pub telemetry: Option<TelemetryConfig>,
     /// Outputs.
     pub output: OutputConfig,
     /// How launch runs each stage, by name.
@@ -379,6 +444,28 @@ impl MissionFile {
         }
         fix(&mut self.detector.model);
         fix(&mut self.output.dir);
+        if let Some(t) = &mut self.telemetry {
+            if let Some(tls) = &mut t.tls {
+                fix(&mut tls.root_ca);
+                fix(&mut tls.cert);
+                fix(&mut tls.key);
+            }
+            if let Some(acl) = &mut t.access_control {
+                fix(acl);
+            }
+        }
+    }
+
+    /// The stages launch runs, in start order: the required [`STAGES`], then telemetry when
+    /// the mission file has a `[stages.telemetry]`.
+    pub fn stage_names(&self) -> Vec<&'static str> {
+        let mut names = STAGES.to_vec();
+        names.extend(
+            OPTIONAL_STAGES
+                .into_iter()
+                .filter(|n| self.stages.contains_key(*n)),
+        );
+        names
     }
 
     /// Bytes of one output frame.
@@ -632,11 +719,35 @@ impl MissionFile {
                 ));
             }
         }
+        if p.ground == GroundCheck::Remote && p.verdict_wait_ms == 0 {
+            return Err(bad(
+                "planner.verdict_wait_ms",
+                "must be positive with a remote ground".into(),
+            ));
+        }
+        match (&self.telemetry, self.stages.contains_key("telemetry")) {
+            (Some(t), true) => self.validate_telemetry(t, path)?,
+            (None, true) => {
+                return Err(bad(
+                    "telemetry",
+                    "is missing: `[stages.telemetry]` needs a `[telemetry]` section".into(),
+                ));
+            }
+            (_, false) if p.ground == GroundCheck::Remote => {
+                return Err(bad(
+                    "planner.ground",
+                    "is \"remote\", but no telemetry stage carries the ground's word: add `[stages.telemetry]`".into(),
+                ));
+            }
+            (_, false) => {}
+        }
         for (name, s) in &self.stages {
-            if !STAGES.contains(&name.as_str()) {
+            if !STAGES.contains(&name.as_str()) && !OPTIONAL_STAGES.contains(&name.as_str()) {
                 return Err(bad(
                     &format!("stages.{name}"),
-                    format!("is not a stage; the stages are {STAGES:?}"),
+                    format!(
+                        "is not a stage; the stages are {STAGES:?} and optionally {OPTIONAL_STAGES:?}"
+                    ),
                 ));
             }
             if s.command.trim().is_empty() {
@@ -646,6 +757,91 @@ impl MissionFile {
                 return Err(bad(
                     &format!("stages.{name}.backoff_max_ms"),
                     format!("must be at least backoff_ms ({})", s.backoff_ms),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+impl MissionFile {
+    fn validate_telemetry(&self, t: &TelemetryConfig, path: &Path) -> Result<(), MissionError> {
+        let bad = |key: &str, reason: String| MissionError::Invalid {
+            path: path.to_owned(),
+            key: format!("telemetry.{key}"),
+            reason,
+        };
+        let key_chunk = |c: &str| {
+            !c.is_empty()
+                && c.bytes()
+                    .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_')
+        };
+        if !t.prefix.split('/').all(key_chunk) {
+            return Err(bad(
+                "prefix",
+                format!(
+                    "{:?} is not a zenoh key prefix: use letters, digits, '-', '_' and '/' between parts",
+                    t.prefix
+                ),
+            ));
+        }
+        if t.listen.is_empty() && t.connect.is_empty() {
+            return Err(bad(
+                "listen",
+                "and `telemetry.connect` are both empty: the vehicle could reach no ground station"
+                    .into(),
+            ));
+        }
+        for (key, list) in [("listen", &t.listen), ("connect", &t.connect)] {
+            for (i, e) in list.iter().enumerate() {
+                let Some((proto, addr)) = e.split_once('/') else {
+                    return Err(bad(
+                        &format!("{key}[{i}]"),
+                        format!("{e:?} is not an endpoint like \"tcp/127.0.0.1:7447\""),
+                    ));
+                };
+                if !matches!(proto, "tcp" | "tls") || addr.is_empty() {
+                    return Err(bad(
+                        &format!("{key}[{i}]"),
+                        format!("{e:?}: the vehicle speaks tcp/ or tls/ endpoints"),
+                    ));
+                }
+                if proto == "tls" && t.tls.is_none() {
+                    return Err(bad(
+                        &format!("{key}[{i}]"),
+                        format!("{e:?} is a TLS endpoint, but `telemetry.tls` is not given"),
+                    ));
+                }
+            }
+        }
+        if !(t.map_rate_hz.is_finite() && t.map_rate_hz > 0.0 && t.map_rate_hz <= 100.0) {
+            return Err(bad(
+                "map_rate_hz",
+                format!("must lie in (0, 100], got {}", t.map_rate_hz),
+            ));
+        }
+        if !(t.command_ttl_s.is_finite() && t.command_ttl_s > 0.0) {
+            return Err(bad(
+                "command_ttl_s",
+                format!("must be a positive number, got {}", t.command_ttl_s),
+            ));
+        }
+        if let Some(tls) = &t.tls {
+            for (key, file) in [
+                ("tls.root_ca", &tls.root_ca),
+                ("tls.cert", &tls.cert),
+                ("tls.key", &tls.key),
+            ] {
+                if !file.is_file() {
+                    return Err(bad(key, format!("{} is not a file", file.display())));
+                }
+            }
+        }
+        if let Some(acl) = &t.access_control {
+            if !acl.is_file() {
+                return Err(bad(
+                    "access_control",
+                    format!("{} is not a file", acl.display()),
                 ));
             }
         }

@@ -7,6 +7,7 @@
 //! `/event` appended: a sender publishes and then notifies, a receiver sleeps on the event's
 //! listener (no polling) and then drains its subscriber.
 
+use crate::wire::{AlertEvent, Command, CommandReply, SnapshotHeader};
 use crate::{Detection, FrameHeader, MapChange, MissionStatus, Waypoint};
 use iceoryx2::node::NodeView;
 use iceoryx2::port::listener::{Listener, ListenerWaitError};
@@ -97,23 +98,51 @@ pub fn service_name(vehicle: &str, topic: &str) -> String {
 pub trait Message: Debug + Copy + ZeroCopySend + 'static {
     /// The topic's last name component.
     const TOPIC: &'static str;
+    /// The event its senders notify: the topic's own, unless several topics wake one
+    /// receiver (the planner sleeps on one listener for detections and commands).
+    const EVENT: &'static str = Self::TOPIC;
 }
+
+/// The event that wakes the planner: detections and ground commands.
+pub const PLANNER_WAKE_EVENT: &str = "to-planner";
+/// The event the planner's outputs notify (status, map changes, alerts, replies, snapshots):
+/// telemetry and launch sleep on it.
+pub const PLANNER_OUTPUT_EVENT: &str = "from-planner";
 
 impl Message for Waypoint {
     const TOPIC: &'static str = "waypoints";
 }
 impl Message for Detection {
     const TOPIC: &'static str = "detections";
+    const EVENT: &'static str = PLANNER_WAKE_EVENT;
+}
+impl Message for Command {
+    const TOPIC: &'static str = "commands";
+    const EVENT: &'static str = PLANNER_WAKE_EVENT;
+}
+impl Message for CommandReply {
+    const TOPIC: &'static str = "replies";
+    const EVENT: &'static str = PLANNER_OUTPUT_EVENT;
+}
+impl Message for AlertEvent {
+    const TOPIC: &'static str = "alerts";
+    const EVENT: &'static str = PLANNER_OUTPUT_EVENT;
 }
 impl Message for MapChange {
     const TOPIC: &'static str = "map";
+    const EVENT: &'static str = PLANNER_OUTPUT_EVENT;
 }
 impl Message for MissionStatus {
     const TOPIC: &'static str = "status";
+    const EVENT: &'static str = PLANNER_OUTPUT_EVENT;
 }
 
 /// The topic frames travel on.
 pub const FRAMES_TOPIC: &str = "frames";
+/// The topic whole-map snapshots travel on.
+pub const SNAPSHOT_TOPIC: &str = "map-snapshot";
+/// Most snapshot subscribers: telemetry, its restarted successor, a test.
+pub const SNAPSHOT_SUBSCRIBERS: usize = 3;
 
 /// Shared memory one camera's frame publisher takes, in bytes, for frames of up to
 /// `max_frame_bytes`: every chunk a subscriber may buffer or hold, plus the camera's loan
@@ -163,8 +192,8 @@ impl Link {
             .node
             .service_builder(&sn)
             .event()
-            .max_notifiers(2 * MAX_SUBSCRIBERS)
-            .max_listeners(2 * MAX_SUBSCRIBERS)
+            .max_notifiers(4 * MAX_SUBSCRIBERS)
+            .max_listeners(4 * MAX_SUBSCRIBERS)
             .open_or_create()
             .map_err(ice("open the event service", &name))?;
         let notifier = event
@@ -192,7 +221,7 @@ impl Link {
             .publisher_builder()
             .create()
             .map_err(ice("create a publisher", &name))?;
-        let (notifier, _) = self.event(T::TOPIC)?;
+        let (notifier, _) = self.event(T::EVENT)?;
         Ok(Outbox {
             publisher,
             notifier,
@@ -208,7 +237,7 @@ impl Link {
             .subscriber_builder()
             .create()
             .map_err(ice("create a subscriber", &name))?;
-        let (_, listener) = self.event(T::TOPIC)?;
+        let (_, listener) = self.event(T::EVENT)?;
         Ok(Inbox {
             subscriber,
             listener,
@@ -237,22 +266,63 @@ impl Link {
             .map_err(ice("open the service", name))
     }
 
-    fn frame_service(&self) -> Result<(String, PubSub<[u8], FrameHeader>), TransportError> {
-        let (name, sn) = self.service_id(FRAMES_TOPIC)?;
+    fn slice_service<H: Debug + ZeroCopySend + Default + 'static>(
+        &self,
+        topic: &str,
+        subscribers: usize,
+        buffer: usize,
+    ) -> Result<(String, PubSub<[u8], H>), TransportError> {
+        let (name, sn) = self.service_id(topic)?;
         let service = self
             .node
             .service_builder(&sn)
             .publish_subscribe::<[u8]>()
-            .user_header::<FrameHeader>()
+            .user_header::<H>()
             .max_publishers(MAX_PUBLISHERS)
-            .max_subscribers(FRAME_SUBSCRIBERS)
-            .subscriber_max_buffer_size(FRAME_BUFFER)
+            .max_subscribers(subscribers)
+            .subscriber_max_buffer_size(buffer)
             .subscriber_max_borrowed_samples(FRAME_BORROWED)
             .history_size(0)
             .enable_safe_overflow(true)
             .open_or_create()
-            .map_err(ice("open the frame service", &name))?;
+            .map_err(ice("open the service", &name))?;
         Ok((name, service))
+    }
+
+    fn frame_service(&self) -> Result<(String, PubSub<[u8], FrameHeader>), TransportError> {
+        self.slice_service(FRAMES_TOPIC, FRAME_SUBSCRIBERS, FRAME_BUFFER)
+    }
+
+    fn snapshot_service(&self) -> Result<(String, PubSub<[u8], SnapshotHeader>), TransportError> {
+        self.slice_service(SNAPSHOT_TOPIC, SNAPSHOT_SUBSCRIBERS, 1)
+    }
+
+    /// The planner's sender of whole-map snapshots; its shared memory grows with the map.
+    pub fn snapshot_outbox(&self, initial_bytes: usize) -> Result<SnapshotOutbox, TransportError> {
+        let (name, service) = self.snapshot_service()?;
+        let publisher = service
+            .publisher_builder()
+            .initial_max_slice_len(initial_bytes.max(8))
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .max_loaned_samples(1)
+            .create()
+            .map_err(ice("create the snapshot publisher", &name))?;
+        let (notifier, _) = self.event(PLANNER_OUTPUT_EVENT)?;
+        Ok(SnapshotOutbox {
+            publisher,
+            notifier,
+            name,
+        })
+    }
+
+    /// A receiver of whole-map snapshots (it keeps only the latest).
+    pub fn snapshot_inbox(&self) -> Result<SnapshotInbox, TransportError> {
+        let (name, service) = self.snapshot_service()?;
+        let subscriber = service
+            .subscriber_builder()
+            .create()
+            .map_err(ice("create the snapshot subscriber", &name))?;
+        Ok(SnapshotInbox { subscriber, name })
     }
 
     /// The camera's frame sender, for frames of up to `max_frame_bytes` bytes.
@@ -409,6 +479,49 @@ impl FrameInbox {
         self.subscriber
             .receive()
             .map_err(ice("receive a frame", &self.name))
+    }
+}
+
+/// Sends whole-map snapshots: a header and the payload bytes written into shared memory.
+pub struct SnapshotOutbox {
+    publisher: Publisher<Ipc, [u8], SnapshotHeader>,
+    notifier: Notifier<Ipc>,
+    name: String,
+}
+
+impl SnapshotOutbox {
+    /// Sends `header` with `payload` (laid out as [`SnapshotHeader`] says) and notifies.
+    pub fn send(&self, header: SnapshotHeader, payload: &[u8]) -> Result<(), TransportError> {
+        let mut sample = self
+            .publisher
+            .loan_slice_uninit(payload.len())
+            .map_err(ice("loan a snapshot", &self.name))?;
+        *sample.user_header_mut() = header;
+        let sample = sample.write_from_slice(payload);
+        sample.send().map_err(ice("send a snapshot", &self.name))?;
+        self.notifier.notify().map_err(ice("notify", &self.name))?;
+        Ok(())
+    }
+}
+
+/// Receives whole-map snapshots.
+pub struct SnapshotInbox {
+    subscriber: Subscriber<Ipc, [u8], SnapshotHeader>,
+    name: String,
+}
+
+impl SnapshotInbox {
+    /// The newest snapshot received since the last call: its header and a copy of its payload.
+    pub fn latest(&self) -> Result<Option<(SnapshotHeader, Vec<u8>)>, TransportError> {
+        let mut latest = None;
+        while let Some(sample) = self
+            .subscriber
+            .receive()
+            .map_err(ice("receive a snapshot", &self.name))?
+        {
+            latest = Some((*sample.user_header(), sample.payload().to_vec()));
+        }
+        Ok(latest)
     }
 }
 

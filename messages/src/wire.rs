@@ -131,22 +131,12 @@ impl Detection {
 
     /// Stores `name` as the model id, cut to [`MODEL_ID_LEN`] bytes at a character boundary.
     pub fn set_model_id(&mut self, name: &str) {
-        self.model_id = [0; MODEL_ID_LEN];
-        let mut end = name.len().min(MODEL_ID_LEN);
-        while !name.is_char_boundary(end) {
-            end -= 1;
-        }
-        self.model_id[..end].copy_from_slice(&name.as_bytes()[..end]);
+        self.model_id = padded(name);
     }
 
     /// The model id as text (up to the first NUL; invalid UTF-8 is replaced).
     pub fn model_id(&self) -> String {
-        let end = self
-            .model_id
-            .iter()
-            .position(|&b| b == 0)
-            .unwrap_or(MODEL_ID_LEN);
-        String::from_utf8_lossy(&self.model_id[..end]).into_owned()
+        unpadded(&self.model_id)
     }
 }
 
@@ -257,6 +247,205 @@ impl Default for MissionStatus {
     }
 }
 
+/// What a [`Command`] asks of the planner, as [`Command::kind`] carries it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum CommandCode {
+    /// The alert of `look` shows the target: the mission ends, found.
+    Confirm = 1,
+    /// The alert of `look` is a false alarm: the cell is ruled out, the search goes on.
+    Reject = 2,
+    /// Stop the search and hold position.
+    Abort = 3,
+    /// Stop the search and fly back to the start.
+    ReturnHome = 4,
+    /// Replace the prior by one Gaussian bump plus a uniform share.
+    NewPrior = 5,
+    /// Telemetry (re)joined: publish the whole map and every open alert again. Not journaled.
+    Sync = 6,
+}
+
+impl CommandCode {
+    /// Parses a wire value; `None` for an unknown one.
+    pub fn from_raw(raw: u32) -> Option<CommandCode> {
+        [
+            Self::Confirm,
+            Self::Reject,
+            Self::Abort,
+            Self::ReturnHome,
+            Self::NewPrior,
+            Self::Sync,
+        ]
+        .into_iter()
+        .find(|c| *c as u32 == raw)
+    }
+}
+
+/// A ground command handed to the planner by telemetry (which checked its form and age).
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+pub struct Command {
+    /// The ground's id of the command: the planner applies each id once.
+    pub id: u64,
+    /// (confirm, reject) the alert's look.
+    pub look: u64,
+    /// When the ground issued it, milliseconds since the Unix epoch.
+    pub issued_unix_ms: u64,
+    /// (new prior) mean east, metres.
+    pub prior_x_m: f64,
+    /// (new prior) mean north, metres.
+    pub prior_y_m: f64,
+    /// (new prior) standard deviation, metres.
+    pub prior_sigma_m: f64,
+    /// (new prior) share of the mass spread evenly, in [0, 1).
+    pub prior_uniform_weight: f64,
+    /// [`WIRE_VERSION`] of the sender.
+    pub version: u32,
+    /// [`CommandCode`] wire value.
+    pub kind: u32,
+    /// (confirm, reject) the alert's cell, checked against the look's.
+    pub cell: CellId,
+    /// Reserved, zero.
+    pub reserved: u32,
+}
+
+/// How the planner took a command, as [`CommandReply::outcome`] carries it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum ReplyCode {
+    /// Applied now.
+    Applied = 1,
+    /// Applied before: nothing changed now.
+    Duplicate = 2,
+    /// Refused: nothing changed.
+    Refused = 3,
+}
+
+impl ReplyCode {
+    /// Parses a wire value; `None` for an unknown one.
+    pub fn from_raw(raw: u32) -> Option<ReplyCode> {
+        [Self::Applied, Self::Duplicate, Self::Refused]
+            .into_iter()
+            .find(|c| *c as u32 == raw)
+    }
+}
+
+/// Length of [`CommandReply::reason`].
+pub const REASON_LEN: usize = 120;
+
+/// The planner's answer to a [`Command`].
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct CommandReply {
+    /// The command's id.
+    pub id: u64,
+    /// [`WIRE_VERSION`] of the sender.
+    pub version: u32,
+    /// [`ReplyCode`] wire value.
+    pub outcome: u32,
+    /// Why it was refused, UTF-8, NUL-padded.
+    pub reason: [u8; REASON_LEN],
+}
+
+impl CommandReply {
+    /// A reply to command `id`; `reason` is cut to [`REASON_LEN`] bytes at a character.
+    pub fn new(id: u64, outcome: ReplyCode, reason: &str) -> CommandReply {
+        CommandReply {
+            id,
+            version: WIRE_VERSION,
+            outcome: outcome as u32,
+            reason: padded(reason),
+        }
+    }
+
+    /// The reason as text.
+    pub fn reason(&self) -> String {
+        unpadded(&self.reason)
+    }
+}
+
+/// How an alert stands, as [`AlertEvent::state`] carries it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum AlertCode {
+    /// The drone holds and waits for the ground's word.
+    Open = 1,
+    /// No word came in time: the search went on, the alert stays open.
+    Deferred = 2,
+    /// Confirmed: the target is found.
+    Confirmed = 3,
+    /// Rejected: a false alarm.
+    Rejected = 4,
+}
+
+impl AlertCode {
+    /// Parses a wire value; `None` for an unknown one.
+    pub fn from_raw(raw: u32) -> Option<AlertCode> {
+        [Self::Open, Self::Deferred, Self::Confirmed, Self::Rejected]
+            .into_iter()
+            .find(|c| *c as u32 == raw)
+    }
+}
+
+/// The planner's word on a positive detection: opened, deferred or closed.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+pub struct AlertEvent {
+    /// The look whose photo is positive.
+    pub look: u64,
+    /// Mission clock at the look, seconds.
+    pub time_s: f64,
+    /// [`WIRE_VERSION`] of the sender.
+    pub version: u32,
+    /// [`AlertCode`] wire value.
+    pub state: u32,
+    /// The cell photographed.
+    pub cell: CellId,
+    /// Reserved, zero.
+    pub reserved: u32,
+}
+
+/// The header of a whole-map snapshot (planner → telemetry); the payload holds `cells`
+/// little-endian `f64` probabilities, then `path_len` little-endian `u32` cells flown.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+pub struct SnapshotHeader {
+    /// Looks applied when the snapshot was taken.
+    pub looks: u64,
+    /// Probability that the search would have detected the target by now.
+    pub searched: f64,
+    /// [`WIRE_VERSION`] of the sender.
+    pub version: u32,
+    /// Cells in the map.
+    pub cells: u32,
+    /// Cells in the path.
+    pub path_len: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
+}
+
+impl SnapshotHeader {
+    /// Payload bytes for this header.
+    pub fn payload_len(&self) -> usize {
+        self.cells as usize * 8 + self.path_len as usize * 4
+    }
+}
+
+fn padded<const N: usize>(text: &str) -> [u8; N] {
+    let mut out = [0; N];
+    let mut end = text.len().min(N);
+    while !text.is_char_boundary(end) {
+        end -= 1;
+    }
+    out[..end].copy_from_slice(&text.as_bytes()[..end]);
+    out
+}
+
+fn unpadded(bytes: &[u8]) -> String {
+    let end = bytes.iter().position(|&b| b == 0).unwrap_or(bytes.len());
+    String::from_utf8_lossy(&bytes[..end]).into_owned()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -272,6 +461,21 @@ mod tests {
         assert_eq!(size_of::<MapChange>(), 4 * 8 + 2 * 4);
         assert_eq!(size_of::<MissionStatus>(), 4 * 8 + 6 * 4);
         assert_eq!(align_of::<Detection>(), 8);
+        assert_eq!(size_of::<Command>(), 7 * 8 + 4 * 4);
+        assert_eq!(size_of::<CommandReply>(), 8 + 2 * 4 + REASON_LEN);
+        assert_eq!(size_of::<AlertEvent>(), 2 * 8 + 4 * 4);
+        assert_eq!(size_of::<SnapshotHeader>(), 2 * 8 + 4 * 4);
+    }
+
+    #[test]
+    fn codes_refuse_unknown_values_and_reasons_are_cut_at_a_character() {
+        assert_eq!(CommandCode::from_raw(5), Some(CommandCode::NewPrior));
+        assert_eq!(CommandCode::from_raw(0), None);
+        assert_eq!(ReplyCode::from_raw(4), None);
+        assert_eq!(AlertCode::from_raw(2), Some(AlertCode::Deferred));
+        let r = CommandReply::new(7, ReplyCode::Refused, &"ü".repeat(100));
+        assert_eq!(r.reason(), "ü".repeat(60));
+        assert_eq!(ReplyCode::from_raw(r.outcome), Some(ReplyCode::Refused));
     }
 
     #[test]
