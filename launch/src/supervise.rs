@@ -10,7 +10,7 @@ use crate::policy::{Decision, Exit, decide};
 use crate::process::{Output, resolve, spawn, stop_all};
 use crate::{LaunchError, check_shared_memory, free_bytes};
 use indicatif::{ProgressBar, ProgressStyle};
-use messages::mission::{MissionFile, STAGES};
+use messages::mission::MissionFile;
 use messages::services::{Link, clean_dead_nodes, live_nodes};
 use messages::{MissionState, MissionStatus};
 use planner::node::MissionResult;
@@ -85,7 +85,7 @@ pub fn prepare(path: &Path) -> Result<Prepared, LaunchError> {
     })?;
     let free = free_bytes(Path::new("/dev/shm")).map_err(LaunchError::NoSharedMemory)?;
     check_shared_memory(mission.frame_bytes(), free)?;
-    for name in STAGES {
+    for name in mission.stage_names() {
         resolve(name, &mission.stages[name].command)?;
     }
     let cleaned = clean_dead_nodes()?;
@@ -113,6 +113,14 @@ pub fn prepare(path: &Path) -> Result<Prepared, LaunchError> {
         if journal.exists() {
             std::fs::remove_file(&journal).map_err(|e| LaunchError::Output {
                 path: journal.clone(),
+                reason: e.to_string(),
+            })?;
+        }
+        // The ended mission's alerts are no one's to answer any more.
+        let alerts = mission.output.alerts();
+        if alerts.exists() {
+            std::fs::remove_dir_all(&alerts).map_err(|e| LaunchError::Output {
+                path: alerts.clone(),
                 reason: e.to_string(),
             })?;
         }
@@ -205,7 +213,7 @@ pub fn run(prepared: Prepared, options: &Options) -> Result<Outcome, LaunchError
     );
 
     let mut stages: BTreeMap<String, Stage> = BTreeMap::new();
-    for name in STAGES {
+    for name in mission.stage_names() {
         let cfg = &mission.stages[name];
         let mut args = vec!["--mission".to_owned(), path.display().to_string()];
         args.extend(cfg.args.iter().cloned());

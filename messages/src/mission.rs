@@ -344,6 +344,11 @@ impl OutputConfig {
         self.dir.join("journal.jsonl")
     }
 
+    /// Where telemetry keeps the alerts the ground has not answered.
+    pub fn alerts(&self) -> PathBuf {
+        self.dir.join("alerts")
+    }
+
     /// The mission result written by the planner when the mission ends.
     pub fn result(&self) -> PathBuf {
         self.dir.join("result.json")

@@ -147,6 +147,9 @@ impl Detection {
 pub struct MapChange {
     /// Sequence of the waypoint whose observation caused the change.
     pub waypoint_sequence: u64,
+    /// Records the planner had applied with this change (its journal's length): a receiver
+    /// that loaded a [`SnapshotHeader`] of `records` ≥ this skips the change.
+    pub record: u64,
     /// The cell's probability before the update.
     pub p_before: f64,
     /// The cell's probability after the update.
@@ -412,6 +415,8 @@ pub struct AlertEvent {
 pub struct SnapshotHeader {
     /// Looks applied when the snapshot was taken.
     pub looks: u64,
+    /// Records applied when the snapshot was taken (see [`MapChange::record`]).
+    pub records: u64,
     /// Probability that the search would have detected the target by now.
     pub searched: f64,
     /// [`WIRE_VERSION`] of the sender.
@@ -458,13 +463,13 @@ mod tests {
             size_of::<Detection>(),
             4 * 8 + 2 * 4 + 10 * 4 + MODEL_ID_LEN
         );
-        assert_eq!(size_of::<MapChange>(), 4 * 8 + 2 * 4);
+        assert_eq!(size_of::<MapChange>(), 5 * 8 + 2 * 4);
         assert_eq!(size_of::<MissionStatus>(), 4 * 8 + 6 * 4);
         assert_eq!(align_of::<Detection>(), 8);
         assert_eq!(size_of::<Command>(), 7 * 8 + 4 * 4);
         assert_eq!(size_of::<CommandReply>(), 8 + 2 * 4 + REASON_LEN);
         assert_eq!(size_of::<AlertEvent>(), 2 * 8 + 4 * 4);
-        assert_eq!(size_of::<SnapshotHeader>(), 2 * 8 + 4 * 4);
+        assert_eq!(size_of::<SnapshotHeader>(), 3 * 8 + 4 * 4);
     }
 
     #[test]

@@ -311,6 +311,27 @@ impl Belief {
         (old, new)
     }
 
+    /// Largest factor by which an unverified detection raises a cell against the others,
+    /// so that a card with e_f = 0 does not make the map infinite.
+    pub const MAX_DETECTION_RATIO: f64 = 1e9;
+
+    /// Update after a detection at `cell` that no one has checked yet: the report's
+    /// likelihoods `P(D|I_i) = 1−e_d`, `P(D|I_j) = e_f` (eq. `updateprob` with D in place of
+    /// "nothing seen") scale cell i by `(1−e_d)/e_f` against every other cell, capped at
+    /// [`Belief::MAX_DETECTION_RATIO`]. Returns the old and new weight.
+    pub fn observe_detection(&mut self, cell: CellId) -> (f64, f64) {
+        let s = self.sensor();
+        let ratio = if s.e_f > 0.0 {
+            ((1.0 - s.e_d) / s.e_f).min(Self::MAX_DETECTION_RATIO)
+        } else {
+            Self::MAX_DETECTION_RATIO
+        };
+        let old = self.weights[cell];
+        let new = old * ratio;
+        self.set_weight(cell, old, new);
+        (old, new)
+    }
+
     /// Update after a detection at `cell` that the ground team checked and rejected.
     ///
     /// The report itself has likelihoods `P(D|I_i) = 1−e_d`, `P(D|I_j) = e_f`, which scale cell

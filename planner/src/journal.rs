@@ -220,6 +220,7 @@ mod tests {
         let verdict = LookRecord::Verdict {
             sequence: 2,
             verdict: Verdict::Rejected,
+            command: Some(7),
         };
         j.append(&verdict).expect("append");
         drop(j);

@@ -20,9 +20,10 @@
 use crate::belief::{Belief, SensorModel};
 use crate::grid::{CellId, Grid};
 use crate::planners::{Planner, PlannerError, PlannerKind, SearchState};
-use crate::prior::Prior;
+use crate::prior::{Gaussian2, MixtureSpec, Prior, PriorError};
 use crate::sim::{MissionEnd, MissionParams};
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeSet;
 
 /// What the ground team says of a positive detection.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -32,6 +33,126 @@ pub enum Verdict {
     Confirmed,
     /// A false alarm: the cell is ruled out and the search goes on.
     Rejected,
+}
+
+/// A new prior from the ground: one Gaussian bump plus a uniform share (local metres).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PriorUpdate {
+    /// Mean east, metres.
+    pub x_m: f64,
+    /// Mean north, metres.
+    pub y_m: f64,
+    /// Standard deviation, metres.
+    pub sigma_m: f64,
+    /// Share of the mass spread evenly, in [0, 1).
+    pub uniform_weight: f64,
+}
+
+impl PriorUpdate {
+    /// The prior over `grid`; refused when the bump's centre lies outside the area or a value
+    /// is out of range.
+    pub fn prior(&self, grid: &Grid) -> Result<Prior, PriorError> {
+        let (w, h) = (
+            grid.cols as f64 * grid.cell_w,
+            grid.rows as f64 * grid.cell_h,
+        );
+        if !(self.x_m >= 0.0 && self.x_m <= w && self.y_m >= 0.0 && self.y_m <= h) {
+            return Err(PriorError::BadMixture(format!(
+                "centre ({}, {}) m lies outside the area of {w:.0} m × {h:.0} m",
+                self.x_m, self.y_m
+            )));
+        }
+        if !(0.0..1.0).contains(&self.uniform_weight) {
+            return Err(PriorError::BadMixture(format!(
+                "uniform weight {} is not in [0, 1)",
+                self.uniform_weight
+            )));
+        }
+        Prior::mixture(
+            grid,
+            &MixtureSpec {
+                components: vec![Gaussian2 {
+                    mean_x: self.x_m,
+                    mean_y: self.y_m,
+                    sigma_x: self.sigma_m,
+                    sigma_y: self.sigma_m,
+                    rho: 0.0,
+                    weight: 1.0,
+                }],
+                uniform_weight: self.uniform_weight,
+            },
+        )
+    }
+}
+
+/// What a ground command asks of the mission (the id travels beside it).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum GroundCommand {
+    /// The ground's verdict on the alert of `look` at `cell`.
+    Verdict {
+        /// The alert's look.
+        look: u64,
+        /// Its cell, checked against the look's.
+        cell: CellId,
+        /// The verdict.
+        verdict: Verdict,
+    },
+    /// Stop the search: hold (`home` false) or fly back to the start.
+    Stop {
+        /// Fly back to the start.
+        home: bool,
+    },
+    /// Replace the prior.
+    NewPrior(PriorUpdate),
+}
+
+/// Why a ground command was refused; the mission is unchanged.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CommandRefused {
+    /// Id 0 is reserved for commands that could not be read.
+    #[error("command id 0 is reserved")]
+    NoId,
+    /// The mission is over.
+    #[error("the mission has ended ({0:?})")]
+    Ended(MissionEnd),
+    /// No alert of that look waits for a verdict.
+    #[error("look {look} has no open alert (open: {open:?})")]
+    NoOpenAlert {
+        /// The look named.
+        look: u64,
+        /// The looks whose alerts are open.
+        open: Vec<u64>,
+    },
+    /// The cell does not match the alert's.
+    #[error("look {look} photographed cell {expected}, the command names cell {got}")]
+    WrongCell {
+        /// The look.
+        look: u64,
+        /// Its cell.
+        expected: CellId,
+        /// The cell named.
+        got: CellId,
+    },
+    /// The new prior cannot be built.
+    #[error("new prior refused: {0}")]
+    BadPrior(String),
+}
+
+/// How an open alert stands.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AlertStatus {
+    /// The drone holds over the cell for the ground's word.
+    Open,
+    /// No word came in time; the search went on.
+    Deferred,
+}
+
+/// What the map holds from one look, so that a new prior can be combined with the evidence.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Evidence {
+    Nothing,
+    Unverified,
+    RuledOut,
 }
 
 /// One entry of a mission's history, in the order applied.
@@ -53,7 +174,43 @@ pub enum LookRecord {
         sequence: u64,
         /// The answer.
         verdict: Verdict,
+        /// The ground command that carried it (none from the simulated ground team).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        command: Option<u64>,
     },
+    /// No verdict on the open check of look `sequence` came in time: the search goes on with
+    /// the detection as unverified evidence, and the alert stays open.
+    Deferred {
+        /// The look.
+        sequence: u64,
+    },
+    /// The ground stopped the search.
+    Stop {
+        /// The command.
+        command: u64,
+        /// Fly back to the start.
+        home: bool,
+    },
+    /// The ground replaced the prior.
+    NewPrior {
+        /// The command.
+        command: u64,
+        /// The new prior.
+        prior: PriorUpdate,
+    },
+}
+
+impl LookRecord {
+    /// The ground command the record carries out, if any.
+    pub fn command(&self) -> Option<u64> {
+        match *self {
+            LookRecord::Verdict { command, .. } => command,
+            LookRecord::Stop { command, .. } | LookRecord::NewPrior { command, .. } => {
+                Some(command)
+            }
+            LookRecord::Look { .. } | LookRecord::Deferred { .. } => None,
+        }
+    }
 }
 
 /// A look the mission wants: fly from `from` to `cell` and photograph it.
@@ -210,8 +367,15 @@ impl MissionClock {
 /// A mission in flight, fed one observation at a time.
 pub struct OnlineMission {
     grid: Grid,
+    kind: PlannerKind,
     belief: Belief,
     planner: Box<dyn Planner>,
+    start: CellId,
+    deferred: Vec<PlannedLook>,
+    evidence: Vec<(u64, CellId, Evidence)>,
+    commands: BTreeSet<u64>,
+    found_cell: Option<CellId>,
+    home: bool,
     params: MissionParams,
     clock: MissionClock,
     current: CellId,
@@ -234,8 +398,15 @@ impl OnlineMission {
         Ok(OnlineMission {
             visits: vec![0; spec.grid.len()],
             grid: spec.grid,
+            kind: spec.planner,
             belief,
             planner,
+            start: spec.start,
+            deferred: Vec::new(),
+            evidence: Vec::new(),
+            commands: BTreeSet::new(),
+            found_cell: None,
+            home: false,
             params: spec.params,
             clock: MissionClock::default(),
             current: spec.start,
@@ -345,6 +516,7 @@ impl OnlineMission {
         }
         self.undetected *= 1.0 - (1.0 - self.belief.sensor().e_d) * p_before;
         self.belief.observe_nothing(cell);
+        self.evidence.push((sequence, cell, Evidence::Nothing));
         self.end = self.clock.limit_passed(&self.params);
         Ok(Applied::Updated {
             p_before,
@@ -352,36 +524,50 @@ impl OnlineMission {
         })
     }
 
-    /// Applies the ground's verdict on the positive detection of look `sequence`.
+    /// Applies the ground's verdict on the positive detection of look `sequence`: the open
+    /// check the drone holds for, or a deferred one (a late verdict). Confirmed ends the
+    /// mission, found at the alert's cell. Rejected rules the cell out; Δ_f is charged when the
+    /// drone held for this check now (a deferred check paid it when it was deferred).
     pub fn verdict(
         &mut self,
         sequence: u64,
         verdict: Verdict,
     ) -> Result<Applied, ObservationError> {
-        let Some(look) = self.awaiting else {
-            if sequence <= self.applied && self.end != Some(MissionEnd::Found) {
-                return Ok(Applied::Duplicate);
+        let held = self.awaiting.filter(|l| l.sequence == sequence);
+        let deferred = self.deferred.iter().position(|l| l.sequence == sequence);
+        let look = match (held, deferred) {
+            (Some(look), _) => look,
+            (None, Some(i)) => self.deferred[i],
+            (None, None) => {
+                if sequence <= self.applied && self.end.is_none() && self.awaiting.is_none() {
+                    return Ok(Applied::Duplicate);
+                }
+                return Err(ObservationError::NoSuchCheck {
+                    got: sequence,
+                    waiting: match (self.end, self.awaiting) {
+                        (Some(end), _) => format!("the mission has ended ({end:?})"),
+                        (None, Some(l)) => {
+                            format!("the open ground check is for look {}", l.sequence)
+                        }
+                        (None, None) => "no ground check is open".into(),
+                    },
+                });
             }
-            return Err(ObservationError::NoSuchCheck {
-                got: sequence,
-                waiting: match self.end {
-                    Some(end) => format!("the mission has ended ({end:?})"),
-                    None => "no ground check is open".into(),
-                },
-            });
         };
-        if look.sequence != sequence {
-            return Err(ObservationError::NoSuchCheck {
-                got: sequence,
-                waiting: format!("the open ground check is for look {}", look.sequence),
-            });
+        if let Some(end) = self.end {
+            return Err(ObservationError::Ended(end));
         }
-        self.awaiting = None;
+        if held.is_some() {
+            self.awaiting = None;
+        } else if let Some(i) = deferred {
+            self.deferred.remove(i);
+        }
         let cell = look.cell;
         let p_before = self.belief.p(cell);
         match verdict {
             Verdict::Confirmed => {
                 self.end = Some(MissionEnd::Found);
+                self.found_cell = Some(cell);
                 Ok(Applied::Updated {
                     p_before,
                     p_after: p_before,
@@ -389,8 +575,14 @@ impl OnlineMission {
             }
             Verdict::Rejected => {
                 self.false_alarms += 1;
-                self.clock.ground_check(&self.params);
-                self.undetected *= 1.0 - p_before;
+                if held.is_some() {
+                    self.clock.ground_check(&self.params);
+                    self.undetected *= 1.0 - p_before;
+                    self.evidence.push((sequence, cell, Evidence::RuledOut));
+                } else if let Some(e) = self.evidence.iter_mut().find(|e| e.0 == sequence) {
+                    e.2 = Evidence::RuledOut;
+                }
+                // A look already asked for stays as planned: the planner is asked once per look.
                 self.belief.reject_false_alarm(cell);
                 self.end = self.clock.limit_passed(&self.params);
                 Ok(Applied::Updated {
@@ -399,6 +591,112 @@ impl OnlineMission {
                 })
             }
         }
+    }
+
+    /// Gives up holding for the open check of look `sequence`: Δ_f of hover is charged, the
+    /// detection enters the map as unverified evidence ([`Belief::observe_detection`]), the
+    /// alert stays open for a late verdict, and the search goes on.
+    pub fn defer(&mut self, sequence: u64) -> Result<Applied, ObservationError> {
+        let Some(look) = self.awaiting.filter(|l| l.sequence == sequence) else {
+            return Err(ObservationError::NoSuchCheck {
+                got: sequence,
+                waiting: "no ground check is open for that look".into(),
+            });
+        };
+        self.awaiting = None;
+        self.deferred.push(look);
+        self.clock.ground_check(&self.params);
+        let p_before = self.belief.p(look.cell);
+        self.belief.observe_detection(look.cell);
+        self.evidence
+            .push((sequence, look.cell, Evidence::Unverified));
+        self.end = self.clock.limit_passed(&self.params);
+        Ok(Applied::Updated {
+            p_before,
+            p_after: self.belief.p(look.cell),
+        })
+    }
+
+    /// Checks a ground command against the mission: `Ok(Some(record))` is the journal record
+    /// that carries it out, `Ok(None)` a command already applied (a resent one), an error a
+    /// refusal with the reason. Nothing changes until the record is applied with
+    /// [`OnlineMission::replay`].
+    pub fn command_record(
+        &self,
+        id: u64,
+        command: &GroundCommand,
+    ) -> Result<Option<LookRecord>, CommandRefused> {
+        if id == 0 {
+            return Err(CommandRefused::NoId);
+        }
+        if self.commands.contains(&id) {
+            return Ok(None);
+        }
+        if let Some(end) = self.end {
+            return Err(CommandRefused::Ended(end));
+        }
+        Ok(Some(match *command {
+            GroundCommand::Verdict {
+                look,
+                cell,
+                verdict,
+            } => {
+                let Some((alert, _)) = self
+                    .open_alerts()
+                    .into_iter()
+                    .find(|a| a.0.sequence == look)
+                else {
+                    return Err(CommandRefused::NoOpenAlert {
+                        look,
+                        open: self.open_alerts().iter().map(|a| a.0.sequence).collect(),
+                    });
+                };
+                if alert.cell != cell {
+                    return Err(CommandRefused::WrongCell {
+                        look,
+                        expected: alert.cell,
+                        got: cell,
+                    });
+                }
+                LookRecord::Verdict {
+                    sequence: look,
+                    verdict,
+                    command: Some(id),
+                }
+            }
+            GroundCommand::Stop { home } => LookRecord::Stop { command: id, home },
+            GroundCommand::NewPrior(prior) => {
+                prior
+                    .prior(&self.grid)
+                    .map_err(|e| CommandRefused::BadPrior(e.to_string()))?;
+                LookRecord::NewPrior { command: id, prior }
+            }
+        }))
+    }
+
+    /// Replaces the prior and combines it with every look's evidence so far (each look's
+    /// factor of eq. `updateprob`, ruled-out cells at zero), then sets the planner up anew on
+    /// the new map from where the drone is. A look already asked for is planned again.
+    fn new_prior(&mut self, update: &PriorUpdate) -> Result<(), String> {
+        let prior = update.prior(&self.grid).map_err(|e| e.to_string())?;
+        let mut belief = self
+            .kind
+            .belief(&self.grid, &prior, self.belief.sensor())
+            .map_err(|e| e.to_string())?;
+        for &(_, cell, evidence) in &self.evidence {
+            match evidence {
+                Evidence::Nothing => belief.observe_nothing(cell),
+                Evidence::Unverified => belief.observe_detection(cell),
+                Evidence::RuledOut => belief.reject_false_alarm(cell),
+            };
+        }
+        self.planner = self
+            .kind
+            .build(&self.grid, &belief, self.current)
+            .map_err(|e| e.to_string())?;
+        self.belief = belief;
+        self.pending = None;
+        Ok(())
     }
 
     /// Applies one journal record, checking that it follows from the state.
@@ -422,13 +720,62 @@ impl OnlineMission {
                 ))),
                 None => Err(diverged("no look is pending".into())),
             },
-            LookRecord::Verdict { sequence, verdict } => match self.awaiting {
-                Some(look) if look.sequence == sequence => {
-                    self.verdict(sequence, verdict).map(drop)
+            LookRecord::Verdict {
+                sequence, verdict, ..
+            } => {
+                if !self.open_alerts().iter().any(|a| a.0.sequence == sequence) {
+                    return Err(diverged("no ground check is open for that look".into()));
                 }
+                self.verdict(sequence, verdict).map(drop)?;
+                self.commands.extend(record.command());
+                Ok(())
+            }
+            LookRecord::Deferred { sequence } => match self.awaiting {
+                Some(look) if look.sequence == sequence => self.defer(sequence).map(drop),
                 _ => Err(diverged("no ground check is open for that look".into())),
             },
+            LookRecord::Stop { command, home } => {
+                if let Some(end) = self.end {
+                    return Err(diverged(format!("the mission has ended ({end:?})")));
+                }
+                self.end = Some(MissionEnd::Aborted);
+                self.home = home;
+                self.commands.insert(command);
+                Ok(())
+            }
+            LookRecord::NewPrior { command, prior } => {
+                if let Some(end) = self.end {
+                    return Err(diverged(format!("the mission has ended ({end:?})")));
+                }
+                self.new_prior(&prior).map_err(diverged)?;
+                self.commands.insert(command);
+                Ok(())
+            }
         }
+    }
+
+    /// Alerts the ground has not answered, oldest first: deferred ones, then the open check.
+    pub fn open_alerts(&self) -> Vec<(PlannedLook, AlertStatus)> {
+        self.deferred
+            .iter()
+            .map(|l| (*l, AlertStatus::Deferred))
+            .chain(self.awaiting.map(|l| (l, AlertStatus::Open)))
+            .collect()
+    }
+
+    /// Where the target was found, once found.
+    pub fn found_cell(&self) -> Option<CellId> {
+        self.found_cell
+    }
+
+    /// Whether the ground sent the drone home (the mission ended by a return-home command).
+    pub fn returns_home(&self) -> bool {
+        self.home
+    }
+
+    /// The cell the mission started over (home).
+    pub fn start(&self) -> CellId {
+        self.start
     }
 
     /// How the mission ended, or `None` while it runs.
@@ -499,6 +846,7 @@ mod tests {
     use super::*;
     use crate::energy::{FlightEnergy, PowerModel};
     use crate::planners::Kinematics;
+    use crate::sim::MissionEnd;
 
     fn spec(kind: PlannerKind) -> MissionSpec {
         let grid = Grid::new(6, 5, 30.0, 20.0);
@@ -606,6 +954,7 @@ mod tests {
                 records.push(LookRecord::Verdict {
                     sequence: look.sequence,
                     verdict: Verdict::Rejected,
+                    command: None,
                 });
             }
         }
@@ -638,10 +987,175 @@ mod tests {
         let verdict = LookRecord::Verdict {
             sequence: 1,
             verdict: Verdict::Rejected,
+            command: None,
         };
         assert!(matches!(
             m.replay(&verdict),
             Err(ObservationError::Diverged { .. })
         ));
+    }
+
+    #[test]
+    fn a_deferred_alert_searches_on_and_takes_a_late_verdict() {
+        let mut m = OnlineMission::new(spec(PlannerKind::gain_rate())).expect("set up");
+        let a = m.pending().expect("look");
+        m.observe(1, a.cell, true).expect("detected");
+        let p_seen = m.belief().p(a.cell);
+        let before = m.clock().time_s;
+        m.replay(&LookRecord::Deferred { sequence: 1 })
+            .expect("deferred");
+        assert_eq!(m.clock().time_s, before + 30.0, "the hold costs Δ_f");
+        assert!(
+            m.belief().p(a.cell) > p_seen,
+            "an unverified detection raises the cell"
+        );
+        assert_eq!(m.open_alerts(), vec![(a, AlertStatus::Deferred)]);
+        let b = m.pending().expect("the search goes on");
+        m.observe(2, b.cell, false).expect("applied");
+        let late_reject = m
+            .command_record(
+                11,
+                &GroundCommand::Verdict {
+                    look: 1,
+                    cell: a.cell,
+                    verdict: Verdict::Rejected,
+                },
+            )
+            .expect("accepted")
+            .expect("a record");
+        let t = m.clock().time_s;
+        m.replay(&late_reject).expect("applied");
+        assert_eq!(m.belief().p(a.cell), 0.0);
+        assert_eq!(m.clock().time_s, t, "Δ_f was paid when deferred");
+        assert_eq!(m.false_alarms(), 1);
+        assert!(m.open_alerts().is_empty());
+        assert_eq!(
+            m.command_record(
+                11,
+                &GroundCommand::Verdict {
+                    look: 1,
+                    cell: a.cell,
+                    verdict: Verdict::Rejected
+                }
+            ),
+            Ok(None),
+            "a resent command is recognised by its id"
+        );
+        // A second detection, deferred, then confirmed late: found at its cell, not where
+        // the drone is now.
+        let c = m.pending().expect("look");
+        m.observe(3, c.cell, true).expect("detected");
+        m.defer(3).expect("deferred");
+        let d = m.pending().expect("look");
+        m.observe(4, d.cell, false).expect("applied");
+        let confirm = m
+            .command_record(
+                12,
+                &GroundCommand::Verdict {
+                    look: 3,
+                    cell: c.cell,
+                    verdict: Verdict::Confirmed,
+                },
+            )
+            .expect("accepted")
+            .expect("a record");
+        m.replay(&confirm).expect("applied");
+        assert_eq!(m.end(), Some(MissionEnd::Found));
+        assert_eq!(m.found_cell(), Some(c.cell));
+    }
+
+    #[test]
+    fn commands_that_do_not_fit_are_refused_with_the_reason() {
+        let mut m = OnlineMission::new(spec(PlannerKind::gain_rate())).expect("set up");
+        let a = m.pending().expect("look");
+        let verdict = |look, cell| GroundCommand::Verdict {
+            look,
+            cell,
+            verdict: Verdict::Confirmed,
+        };
+        assert_eq!(
+            m.command_record(0, &verdict(1, a.cell)),
+            Err(CommandRefused::NoId)
+        );
+        assert!(matches!(
+            m.command_record(5, &verdict(1, a.cell)),
+            Err(CommandRefused::NoOpenAlert { look: 1, .. })
+        ));
+        m.observe(1, a.cell, true).expect("detected");
+        let other = (a.cell + 1) % m.grid().len();
+        assert!(matches!(
+            m.command_record(5, &verdict(1, other)),
+            Err(CommandRefused::WrongCell { .. })
+        ));
+        let outside = PriorUpdate {
+            x_m: -10.0,
+            y_m: 5.0,
+            sigma_m: 20.0,
+            uniform_weight: 0.0,
+        };
+        assert!(matches!(
+            m.command_record(6, &GroundCommand::NewPrior(outside)),
+            Err(CommandRefused::BadPrior(_))
+        ));
+        let flat = PriorUpdate {
+            x_m: 10.0,
+            y_m: 5.0,
+            sigma_m: 0.0,
+            uniform_weight: 0.0,
+        };
+        assert!(matches!(
+            m.command_record(6, &GroundCommand::NewPrior(flat)),
+            Err(CommandRefused::BadPrior(_))
+        ));
+        let stop = m
+            .command_record(7, &GroundCommand::Stop { home: true })
+            .expect("accepted")
+            .expect("record");
+        m.replay(&stop).expect("applied");
+        assert_eq!(m.end(), Some(MissionEnd::Aborted));
+        assert!(m.returns_home());
+        assert_eq!(
+            m.command_record(8, &verdict(1, a.cell)),
+            Err(CommandRefused::Ended(MissionEnd::Aborted))
+        );
+    }
+
+    #[test]
+    fn a_new_prior_keeps_the_evidence_of_the_looks_so_far() {
+        let mut m = OnlineMission::new(spec(PlannerKind::gain_rate())).expect("set up");
+        let mut seen = Vec::new();
+        for k in 1..=4u64 {
+            let look = m.pending().expect("look");
+            m.observe(k, look.cell, false).expect("applied");
+            seen.push(look.cell);
+        }
+        let update = PriorUpdate {
+            x_m: 150.0,
+            y_m: 80.0,
+            sigma_m: 40.0,
+            uniform_weight: 0.2,
+        };
+        let record = m
+            .command_record(9, &GroundCommand::NewPrior(update))
+            .expect("accepted")
+            .expect("record");
+        m.replay(&record).expect("applied");
+        // The expected map: the new prior times e_d/(1−e_f) once per look at a cell.
+        let prior = update.prior(m.grid()).expect("prior");
+        let ratio = m.belief().sensor().miss_ratio();
+        let mut w: Vec<f64> = prior.probabilities().to_vec();
+        for &c in &seen {
+            w[c] *= ratio;
+        }
+        let total: f64 = w.iter().sum();
+        for (cell, wc) in w.iter().enumerate() {
+            assert!(
+                (m.belief().p(cell) - wc / total).abs() < 1e-12,
+                "cell {cell}"
+            );
+        }
+        let next = m.pending().expect("planned anew");
+        assert_eq!(next.sequence, 5);
+        assert_eq!(next.from, *seen.last().expect("looks"));
     }
 }

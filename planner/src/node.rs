@@ -11,13 +11,19 @@
 
 use crate::grid::CellId;
 use crate::journal::{Journal, JournalError};
-use crate::mission::{Applied, LookRecord, ObservationError, OnlineMission, PlannedLook, Verdict};
+use crate::mission::{
+    AlertStatus, GroundCommand, LookRecord, ObservationError, OnlineMission, PlannedLook,
+    PriorUpdate, Verdict,
+};
 use crate::setup::{SetupError, vehicle_setup};
 use crate::sim::MissionEnd;
-use messages::mission::{MissionError, MissionFile};
-use messages::services::{Link, TransportError, stop_flag};
-use messages::wire::{NO_CELL, WAYPOINT_MISSION_OVER};
-use messages::{Detection, MapChange, MissionState, MissionStatus, WIRE_VERSION, Waypoint};
+use messages::mission::{GroundCheck, MissionError, MissionFile};
+use messages::services::{Inbox, Link, Outbox, SnapshotOutbox, TransportError, stop_flag};
+use messages::wire::{AlertCode, CommandCode, NO_CELL, ReplyCode, WAYPOINT_MISSION_OVER};
+use messages::{
+    AlertEvent, Command, CommandReply, Detection, MapChange, MissionState, MissionStatus,
+    SnapshotHeader, WIRE_VERSION, Waypoint,
+};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::Ordering;
@@ -199,6 +205,7 @@ fn state_of(end: Option<MissionEnd>) -> MissionState {
         Some(MissionEnd::Found) => MissionState::Found,
         Some(MissionEnd::TimeLimit) => MissionState::TimeLimit,
         Some(MissionEnd::EnergyBudget) => MissionState::EnergyBudget,
+        Some(MissionEnd::Aborted) => MissionState::Aborted,
     }
 }
 
@@ -214,10 +221,7 @@ pub fn status(mission: &OnlineMission) -> MissionStatus {
         state: state_of(mission.end()) as u32,
         cell: mission.current() as u32,
         false_alarms: mission.false_alarms(),
-        found_cell: match mission.end() {
-            Some(MissionEnd::Found) => mission.current() as u32,
-            _ => NO_CELL,
-        },
+        found_cell: mission.found_cell().map_or(NO_CELL, |c| c as u32),
         cells: mission.grid().len() as u32,
     }
 }
@@ -259,7 +263,7 @@ pub fn result(
     let end = mission.end().unwrap_or(MissionEnd::TimeLimit);
     let found = end == MissionEnd::Found;
     let grid = mission.grid();
-    let here = mission.current();
+    let here = mission.found_cell().unwrap_or(mission.current());
     let xy = grid.centre(here);
     MissionResult {
         vehicle: vehicle.to_owned(),
@@ -292,6 +296,225 @@ pub enum StageExit {
     Stopped,
 }
 
+/// The ground command a wire [`Command`] carries, or why it cannot be read.
+pub fn ground_command(c: &Command) -> Result<Option<GroundCommand>, String> {
+    if c.version != WIRE_VERSION {
+        return Err(format!(
+            "wire version {} (expected {WIRE_VERSION})",
+            c.version
+        ));
+    }
+    let verdict = |verdict| GroundCommand::Verdict {
+        look: c.look,
+        cell: c.cell as CellId,
+        verdict,
+    };
+    Ok(match CommandCode::from_raw(c.kind) {
+        None => return Err(format!("unknown command kind {}", c.kind)),
+        Some(CommandCode::Sync) => None,
+        Some(CommandCode::Confirm) => Some(verdict(Verdict::Confirmed)),
+        Some(CommandCode::Reject) => Some(verdict(Verdict::Rejected)),
+        Some(CommandCode::Abort) => Some(GroundCommand::Stop { home: false }),
+        Some(CommandCode::ReturnHome) => Some(GroundCommand::Stop { home: true }),
+        Some(CommandCode::NewPrior) => Some(GroundCommand::NewPrior(PriorUpdate {
+            x_m: c.prior_x_m,
+            y_m: c.prior_y_m,
+            sigma_m: c.prior_sigma_m,
+            uniform_weight: c.prior_uniform_weight,
+        })),
+    })
+}
+
+/// The ports of the planner stage.
+struct Ports {
+    waypoints: Outbox<Waypoint>,
+    map: Outbox<MapChange>,
+    statuses: Outbox<MissionStatus>,
+    alerts: Outbox<AlertEvent>,
+    replies: Outbox<CommandReply>,
+    snapshots: SnapshotOutbox,
+    detections: Inbox<Detection>,
+    commands: Inbox<Command>,
+}
+
+/// The planner stage's state between loop turns: the mission, its journal and the ports.
+struct Stage {
+    mission: OnlineMission,
+    journal: Journal,
+    journal_path: PathBuf,
+    records: Vec<LookRecord>,
+    ports: Ports,
+}
+
+impl Stage {
+    /// Journals `record` (fsynced), applies it and publishes what changed.
+    fn apply(&mut self, record: LookRecord) -> Result<(), StageError> {
+        let cell = self.cell_of(&record);
+        let p_before = cell.map(|c| self.mission.belief().p(c));
+        self.journal.append(&record)?;
+        self.records.push(record);
+        self.mission
+            .replay(&record)
+            .map_err(|source| StageError::Replay {
+                path: self.journal_path.clone(),
+                source,
+            })?;
+        let alert = |state: AlertCode, sequence: u64, cell: CellId| AlertEvent {
+            look: sequence,
+            time_s: self.mission.clock().time_s,
+            version: WIRE_VERSION,
+            state: state as u32,
+            cell: cell as u32,
+            reserved: 0,
+        };
+        match record {
+            LookRecord::Look {
+                sequence,
+                cell,
+                detected: true,
+            } => self
+                .ports
+                .alerts
+                .send(alert(AlertCode::Open, sequence, cell))?,
+            LookRecord::Verdict {
+                sequence, verdict, ..
+            } => {
+                let state = match verdict {
+                    Verdict::Confirmed => AlertCode::Confirmed,
+                    Verdict::Rejected => AlertCode::Rejected,
+                };
+                self.ports
+                    .alerts
+                    .send(alert(state, sequence, cell.unwrap_or(0)))?;
+            }
+            LookRecord::Deferred { sequence } => {
+                self.ports
+                    .alerts
+                    .send(alert(AlertCode::Deferred, sequence, cell.unwrap_or(0)))?
+            }
+            LookRecord::NewPrior { .. } => self.send_snapshot()?,
+            LookRecord::Look { .. } | LookRecord::Stop { .. } => {}
+        }
+        if let (Some(cell), Some(p_before)) = (cell, p_before) {
+            let p_after = self.mission.belief().p(cell);
+            if p_after != p_before
+                || matches!(
+                    record,
+                    LookRecord::Look {
+                        detected: false,
+                        ..
+                    }
+                )
+            {
+                self.ports.map.send(MapChange {
+                    waypoint_sequence: record_sequence(&record),
+                    record: self.records.len() as u64,
+                    p_before,
+                    p_after,
+                    searched: self.mission.searched(),
+                    version: WIRE_VERSION,
+                    cell: cell as u32,
+                })?;
+            }
+        }
+        self.ports.statuses.send(status(&self.mission))?;
+        Ok(())
+    }
+
+    /// The cell a record is about: the look's (a verdict's look was photographed as the
+    /// `sequence`-th entry of the path).
+    fn cell_of(&self, record: &LookRecord) -> Option<CellId> {
+        match *record {
+            LookRecord::Look { cell, .. } => Some(cell),
+            LookRecord::Verdict { sequence, .. } | LookRecord::Deferred { sequence } => {
+                let index = usize::try_from(sequence).ok()?.checked_sub(1)?;
+                self.mission.path().get(index).copied()
+            }
+            LookRecord::Stop { .. } | LookRecord::NewPrior { .. } => None,
+        }
+    }
+
+    /// Publishes the whole map and the path flown.
+    fn send_snapshot(&self) -> Result<(), TransportError> {
+        let map = self.mission.belief().probabilities();
+        let path = self.mission.path();
+        let mut payload = Vec::with_capacity(map.len() * 8 + path.len() * 4);
+        for p in &map {
+            payload.extend_from_slice(&p.to_le_bytes());
+        }
+        for &c in path {
+            payload.extend_from_slice(&(c as u32).to_le_bytes());
+        }
+        self.ports.snapshots.send(
+            SnapshotHeader {
+                looks: self.mission.looks(),
+                records: self.records.len() as u64,
+                searched: self.mission.searched(),
+                version: WIRE_VERSION,
+                cells: map.len() as u32,
+                path_len: path.len() as u32,
+                reserved: 0,
+            },
+            &payload,
+        )
+    }
+
+    /// Publishes the map, every open alert and the status again (telemetry (re)joined).
+    fn sync(&self) -> Result<(), TransportError> {
+        self.send_snapshot()?;
+        for (look, status) in self.mission.open_alerts() {
+            let state = match status {
+                AlertStatus::Open => AlertCode::Open,
+                AlertStatus::Deferred => AlertCode::Deferred,
+            };
+            self.ports.alerts.send(AlertEvent {
+                look: look.sequence,
+                time_s: self.mission.clock().time_s,
+                version: WIRE_VERSION,
+                state: state as u32,
+                cell: look.cell as u32,
+                reserved: 0,
+            })?;
+        }
+        self.ports.statuses.send(status(&self.mission))
+    }
+
+    /// Takes one ground command: applies it once (journaled), or refuses it; replies.
+    fn command(&mut self, c: &Command) -> Result<(), StageError> {
+        let reply = |outcome, reason: &str| CommandReply::new(c.id, outcome, reason);
+        let answer = match ground_command(c) {
+            Err(reason) => reply(ReplyCode::Refused, &reason),
+            Ok(None) => {
+                self.sync()?;
+                return Ok(());
+            }
+            Ok(Some(command)) => match self.mission.command_record(c.id, &command) {
+                Ok(Some(record)) => {
+                    eprintln!("ground command {}: {command:?}", c.id);
+                    self.apply(record)?;
+                    reply(ReplyCode::Applied, "")
+                }
+                Ok(None) => reply(ReplyCode::Duplicate, "applied before"),
+                Err(refused) => {
+                    eprintln!("ground command {} refused: {refused}", c.id);
+                    reply(ReplyCode::Refused, &refused.to_string())
+                }
+            },
+        };
+        self.ports.replies.send(answer)?;
+        Ok(())
+    }
+}
+
+fn record_sequence(record: &LookRecord) -> u64 {
+    match *record {
+        LookRecord::Look { sequence, .. }
+        | LookRecord::Verdict { sequence, .. }
+        | LookRecord::Deferred { sequence } => sequence,
+        LookRecord::Stop { .. } | LookRecord::NewPrior { .. } => 0,
+    }
+}
+
 /// Runs the planner stage for the mission file at `mission_path` until the mission ends or
 /// the process is asked to stop.
 pub fn run(mission_path: &Path) -> Result<StageExit, StageError> {
@@ -299,7 +522,7 @@ pub fn run(mission_path: &Path) -> Result<StageExit, StageError> {
     let setup = vehicle_setup(&mission_file)?;
     let out = &mission_file.output;
     let journal_path = out.journal();
-    let (mut journal, recovered) = Journal::open(&journal_path, &setup.fingerprint)?;
+    let (journal, recovered) = Journal::open(&journal_path, &setup.fingerprint)?;
     if recovered.dropped_tail_bytes > 0 {
         eprintln!(
             "journal: dropped a torn last line of {} bytes (never acknowledged); its look will be asked for again",
@@ -315,8 +538,7 @@ pub fn run(mission_path: &Path) -> Result<StageExit, StageError> {
                 source,
             })?;
     }
-    let mut records = recovered.records;
-    if !records.is_empty() {
+    if !recovered.records.is_empty() {
         eprintln!(
             "resumed from the journal: {} looks applied, at t = {:.0} s",
             mission.looks(),
@@ -325,74 +547,120 @@ pub fn run(mission_path: &Path) -> Result<StageExit, StageError> {
     }
     let stop = stop_flag()?;
     let link = Link::open(&mission_file.vehicle, "planner")?;
-    let waypoints = link.outbox::<Waypoint>()?;
-    let map = link.outbox::<MapChange>()?;
-    let statuses = link.outbox::<MissionStatus>()?;
-    let detections = link.inbox::<Detection>()?;
+    let cells = mission.grid().len();
+    let ports = Ports {
+        waypoints: link.outbox::<Waypoint>()?,
+        map: link.outbox::<MapChange>()?,
+        statuses: link.outbox::<MissionStatus>()?,
+        alerts: link.outbox::<AlertEvent>()?,
+        replies: link.outbox::<CommandReply>()?,
+        snapshots: link.snapshot_outbox(cells * 12)?,
+        detections: link.inbox::<Detection>()?,
+        commands: link.inbox::<Command>()?,
+    };
+    let mut stage = Stage {
+        mission,
+        journal,
+        journal_path,
+        records: recovered.records,
+        ports,
+    };
     let rerequest = Duration::from_millis(mission_file.planner.rerequest_ms);
+    let verdict_wait = Duration::from_millis(mission_file.planner.verdict_wait_ms);
+    let remote = mission_file.planner.ground == GroundCheck::Remote;
     let altitude = mission_file.area.altitude_m;
     let card = (setup.card.e_d, setup.card.e_f);
     let mut last_sent: Option<(u64, Instant)> = None;
+    let mut held_since: Option<(u64, Instant)> = None;
     let mut timed: Option<(u64, u64)> = None;
     let mut samples: Vec<(u64, u64)> = Vec::new();
-    statuses.send(status(&mission))?;
+    // A telemetry stage already running learns the state of a (re)started planner.
+    stage.sync()?;
     loop {
         if stop.load(Ordering::SeqCst) {
             return Ok(StageExit::Stopped);
         }
-        if mission.end().is_some() {
+        for c in stage.ports.commands.drain()? {
+            stage.command(&c)?;
+        }
+        if stage.mission.end().is_some() {
+            let mission = &stage.mission;
             let mut res = result(
-                &mission,
+                mission,
                 &mission_file.vehicle,
-                &records,
+                &stage.records,
                 setup.target,
                 card,
             );
             res.timing = LoopTiming::from_samples(&samples);
             write_result(&out.result(), &res)?;
-            statuses.send(status(&mission))?;
+            stage.ports.statuses.send(status(mission))?;
             let here = mission.current();
+            let goal = if mission.returns_home() {
+                mission.start()
+            } else {
+                here
+            };
             let hold = PlannedLook {
                 sequence: mission.looks() + 1,
-                cell: here,
+                cell: goal,
                 from: here,
                 visit: 0,
                 depart_time_s: mission.clock().time_s,
             };
-            let mut over = waypoint(&mission, &hold, altitude);
+            let mut over = waypoint(mission, &hold, altitude);
             over.flags = WAYPOINT_MISSION_OVER;
-            waypoints.send(over)?;
+            stage.ports.waypoints.send(over)?;
             return Ok(StageExit::MissionOver);
         }
-        if let Some(look) = mission.awaiting_verdict() {
-            // The simulated ground team answers from the simulated world.
-            let verdict = if look.cell == setup.target {
-                Verdict::Confirmed
-            } else {
-                Verdict::Rejected
+        if let Some(look) = stage.mission.awaiting_verdict() {
+            if !remote {
+                // The simulated ground team answers from the simulated world.
+                let verdict = if look.cell == setup.target {
+                    Verdict::Confirmed
+                } else {
+                    Verdict::Rejected
+                };
+                eprintln!(
+                    "ground check of look {} at cell {}: {verdict:?}",
+                    look.sequence, look.cell
+                );
+                stage.apply(LookRecord::Verdict {
+                    sequence: look.sequence,
+                    verdict,
+                    command: None,
+                })?;
+                continue;
+            }
+            let since = match held_since {
+                Some((seq, at)) if seq == look.sequence => at,
+                _ => {
+                    let now = Instant::now();
+                    held_since = Some((look.sequence, now));
+                    now
+                }
             };
-            let record = LookRecord::Verdict {
-                sequence: look.sequence,
-                verdict,
-            };
-            journal.append(&record)?;
-            records.push(record);
-            let applied =
-                mission
-                    .verdict(look.sequence, verdict)
-                    .map_err(|source| StageError::Replay {
-                        path: journal_path.clone(),
-                        source,
-                    })?;
-            eprintln!(
-                "ground check of look {} at cell {}: {verdict:?}",
-                look.sequence, look.cell
-            );
-            publish_change(&map, &mission, look.sequence, look.cell, applied)?;
-            statuses.send(status(&mission))?;
+            if since.elapsed() >= verdict_wait {
+                eprintln!(
+                    "no word from the ground on look {} within {} ms: searching on, the alert stays open",
+                    look.sequence,
+                    verdict_wait.as_millis()
+                );
+                stage.apply(LookRecord::Deferred {
+                    sequence: look.sequence,
+                })?;
+                continue;
+            }
+            let left = verdict_wait.saturating_sub(since.elapsed());
+            stage
+                .ports
+                .commands
+                .wait(left.clamp(Duration::from_millis(1), Duration::from_millis(200)))?;
+            // Detections that arrive meanwhile are resends of the held look: drop them.
+            stage.ports.detections.drain()?;
             continue;
         }
-        let Some(look) = mission.pending() else {
+        let Some(look) = stage.mission.pending() else {
             continue;
         };
         let due = match last_sent {
@@ -407,7 +675,10 @@ pub fn run(mission_path: &Path) -> Result<StageExit, StageError> {
                     rerequest.as_millis()
                 );
             }
-            waypoints.send(waypoint(&mission, &look, altitude))?;
+            stage
+                .ports
+                .waypoints
+                .send(waypoint(&stage.mission, &look, altitude))?;
             if let Some((captured, detector_ns)) = timed.take() {
                 samples.push((wall_ns().saturating_sub(captured), detector_ns));
             }
@@ -418,8 +689,8 @@ pub fn run(mission_path: &Path) -> Result<StageExit, StageError> {
             .saturating_sub(waited)
             .min(Duration::from_millis(200))
             .max(Duration::from_millis(1));
-        detections.wait(timeout)?;
-        for d in detections.drain()? {
+        stage.ports.detections.wait(timeout)?;
+        for d in stage.ports.detections.drain()? {
             if d.version != WIRE_VERSION {
                 eprintln!(
                     "refused detection of frame {}: wire version {} (expected {WIRE_VERSION})",
@@ -428,50 +699,20 @@ pub fn run(mission_path: &Path) -> Result<StageExit, StageError> {
                 continue;
             }
             let cell = d.cell as CellId;
-            match mission.check(d.waypoint_sequence, cell) {
+            match stage.mission.check(d.waypoint_sequence, cell) {
                 Ok(false) => {}
                 Ok(true) => {
-                    let record = LookRecord::Look {
+                    stage.apply(LookRecord::Look {
                         sequence: d.waypoint_sequence,
                         cell,
                         detected: d.is_positive(),
-                    };
-                    journal.append(&record)?;
-                    records.push(record);
-                    let applied = mission
-                        .observe(d.waypoint_sequence, cell, d.is_positive())
-                        .map_err(|source| StageError::Replay {
-                            path: journal_path.clone(),
-                            source,
-                        })?;
-                    publish_change(&map, &mission, d.waypoint_sequence, cell, applied)?;
-                    statuses.send(status(&mission))?;
+                    })?;
                     timed = Some((d.capture_timestamp_ns, d.latency_ns));
                 }
                 Err(e) => eprintln!("refused detection of frame {}: {e}", d.frame_sequence),
             }
         }
     }
-}
-
-fn publish_change(
-    map: &messages::services::Outbox<MapChange>,
-    mission: &OnlineMission,
-    sequence: u64,
-    cell: CellId,
-    applied: Applied,
-) -> Result<(), TransportError> {
-    if let Applied::Updated { p_before, p_after } = applied {
-        map.send(MapChange {
-            waypoint_sequence: sequence,
-            p_before,
-            p_after,
-            searched: mission.searched(),
-            version: WIRE_VERSION,
-            cell: cell as u32,
-        })?;
-    }
-    Ok(())
 }
 
 fn write_result(path: &Path, result: &MissionResult) -> Result<(), StageError> {

@@ -38,6 +38,8 @@ pub enum MissionEnd {
     TimeLimit,
     /// The energy budget ran out first.
     EnergyBudget,
+    /// The ground stopped the search (abort or return home); never in the simulator.
+    Aborted,
 }
 
 /// The result of one mission.

@@ -18,6 +18,8 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 pub const REPLIES_KEPT: usize = 20;
 
 /// One thing a ground station learnt.
+// A catch-up is much larger than the other events, but rare and moved once: not worth a box.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Debug, PartialEq, Serialize)]
 #[serde(tag = "event", rename_all = "kebab-case")]
 pub enum GroundEvent {
@@ -129,6 +131,11 @@ impl VehicleState {
         }
     }
 
+    /// The mission state last heard (`running`, `found`, …).
+    pub fn state_str(&self) -> Option<&str> {
+        self.status.as_ref().map(|s| s.state.as_str())
+    }
+
     /// Alerts the ground still has to answer, oldest first.
     pub fn open_alerts(&self) -> impl Iterator<Item = &AlertMsg> {
         self.alerts.values().filter(|a| a.state.is_open())
@@ -140,12 +147,16 @@ impl VehicleState {
         base64::engine::general_purpose::STANDARD.decode(b64).ok()
     }
 
-    fn push_look(&mut self, look: u64, cell: u32) {
-        // A resent waypoint is photographed again under the same look: count the look once.
-        if self.path.len() as u64 >= look {
-            return;
+    /// Follows the path from the statuses (one per record, in order): a status with one more
+    /// look than the path adds the drone's cell; a status further ahead means messages were
+    /// missed, and a catch-up is due.
+    fn follow_path(&mut self, looks: u64, cell: u32) {
+        let have = self.path.len() as u64;
+        if looks == have + 1 {
+            self.path.push(cell);
+        } else if looks > have + 1 {
+            self.needs_catch_up = true;
         }
-        self.path.push(cell);
     }
 
     fn apply_map(&mut self, delta: &MapDelta) {
@@ -277,11 +288,13 @@ impl Fleet {
     pub fn apply(&mut self, event: &GroundEvent) -> Result<(), CatchUpError> {
         let v = self.vehicle_mut(event.vehicle());
         match event {
-            GroundEvent::Pose(p) => {
-                v.push_look(p.look, p.cell);
-                v.pose = Some(p.clone());
+            GroundEvent::Pose(p) => v.pose = Some(p.clone()),
+            GroundEvent::Status(s) => {
+                if !v.needs_catch_up {
+                    v.follow_path(s.looks, s.cell);
+                }
+                v.status = Some(s.clone());
             }
-            GroundEvent::Status(s) => v.status = Some(s.clone()),
             GroundEvent::Detection(d) => v.last_detection = Some(d.clone()),
             GroundEvent::Alert(a) => {
                 let keep_photo = v.alerts.get(&a.look).and_then(|o| o.jpeg_base64.clone());
@@ -488,25 +501,36 @@ mod tests {
     }
 
     #[test]
-    fn the_path_counts_a_rephotographed_look_once_and_alerts_keep_their_photo() {
+    fn the_path_follows_the_statuses_and_alerts_keep_their_photo() {
         let mut f = Fleet::new("g");
-        let pose = |look, cell| PoseMsg {
+        f.apply(&GroundEvent::CatchUp(catch_up(&[0.25; 4], 1)))
+            .expect("caught up");
+        let status = |looks, cell| StatusMsg {
             vehicle: "uav1".into(),
-            frame_sequence: look,
-            look,
+            state: "running".into(),
+            looks,
+            time_s: 0.0,
+            energy_j: 0.0,
+            searched: 0.0,
             cell,
-            x_m: 0.0,
-            y_m: 0.0,
-            altitude_m: 50.0,
-            lat_deg: None,
-            lon_deg: None,
-            capture_unix_ns: 0,
+            false_alarms: 0,
+            found_cell: None,
+            cells: 4,
         };
-        for (look, cell) in [(1, 3), (1, 3), (2, 1)] {
-            f.apply(&GroundEvent::Pose(pose(look, cell)))
+        // A status per record: a verdict repeats its look's count.
+        for (looks, cell) in [(1, 0), (2, 3), (2, 3), (3, 1)] {
+            f.apply(&GroundEvent::Status(status(looks, cell)))
                 .expect("applied");
         }
-        assert_eq!(f.vehicles["uav1"].path, vec![3, 1]);
+        assert_eq!(f.vehicles["uav1"].path, vec![0, 3, 1]);
+        assert!(!f.vehicles["uav1"].needs_catch_up);
+        f.apply(&GroundEvent::Status(status(5, 2)))
+            .expect("applied");
+        assert!(
+            f.vehicles["uav1"].needs_catch_up,
+            "a missed status asks for a catch-up"
+        );
+        assert_eq!(f.vehicles["uav1"].path, vec![0, 3, 1]);
         let alert = AlertMsg {
             vehicle: "uav1".into(),
             look: 2,

@@ -5,6 +5,10 @@
 //! Domain and transport are apart: [`wire`] and [`keys`] say what travels and where,
 //! [`ground`] is the ground station's picture of the fleet.
 
+pub mod bridge;
 pub mod ground;
 pub mod keys;
+pub mod link;
+pub mod node;
+pub mod session;
 pub mod wire;

@@ -142,7 +142,7 @@ pub struct AlertMsg {
     pub state: AlertState,
     /// The frame.
     pub frame_sequence: u64,
-    /// The detector's score.
+    /// The detector's score (0 when telemetry did not see the detection: it was not running).
     pub score: f32,
     /// Class of the best tile.
     pub class_index: u32,

@@ -3,6 +3,8 @@
 //! runs `launch` on it, finds and kills stage processes, and checks that nothing is left
 //! behind. Every wait is bounded in time.
 
+pub mod ground;
+
 use messages::FrameRef;
 use messages::mission::MissionFile;
 use planner::journal::Journal;
@@ -78,6 +80,12 @@ pub struct TestMission {
 /// moves the target and the frame choice. `extra` is appended to the file (e.g. a stage's
 /// restart settings).
 pub fn write_mission(name: &str, seed: u64, extra: &str) -> TestMission {
+    write_mission_with(name, seed, "", extra)
+}
+
+/// [`write_mission`] with `planner_extra` added to the `[planner]` table (e.g. a remote
+/// ground).
+pub fn write_mission_with(name: &str, seed: u64, planner_extra: &str, extra: &str) -> TestMission {
     let vehicle = format!("t{}{name}{seed}", std::process::id());
     let dir = std::env::temp_dir().join(format!("vehicle-test-{vehicle}"));
     let _ = std::fs::remove_dir_all(&dir);
@@ -125,6 +133,7 @@ false_alarm_delay_s = 60.0
 time_limit_s = 200000.0
 energy_budget_j = 5.0e7
 rerequest_ms = 400
+{planner_extra}
 [output]
 dir = "{dir}/out"
 [stages.camera]
@@ -355,7 +364,7 @@ pub fn assert_journal_exactly_once(mission: &TestMission) {
         .iter()
         .filter_map(|r| match r {
             LookRecord::Look { sequence, .. } => Some(*sequence),
-            LookRecord::Verdict { .. } => None,
+            _ => None,
         })
         .collect();
     let expected: Vec<u64> = (1..=looks.len() as u64).collect();

@@ -1,0 +1,394 @@
+//! Benchmarks of the ground link over loopback, against the real `telemetry-stage` process:
+//!
+//! - delay from a detection published on the vehicle to its alert at the ground station
+//!   (median and p99), plain TCP and TLS with mutual authentication;
+//! - catch-up time of a ground station joining mid-mission (query → decoded map applied),
+//!   with the default mission's 5,056-cell map and with a 1,000,000-cell map.
+//!
+//! The bench plays the camera, detector and planner over iceoryx2 (a frame, its positive
+//! detection, the planner's alert and status), so only telemetry and zenoh are timed.
+//! Run with `cargo run --release -p telemetry --example ground_bench` after building the
+//! release binaries (`bash scripts/run.sh` does).
+
+use anyhow::{Context, bail};
+use messages::services::Link;
+use messages::wire::{AlertCode, CommandCode};
+use messages::{
+    AlertEvent, Command, Detection, FrameHeader, MissionStatus, PixelFormat, SnapshotHeader,
+    WIRE_VERSION,
+};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command as Process, Stdio};
+use std::time::{Duration, Instant};
+use telemetry::ground::{Fleet, GroundEvent, unix_ns};
+use telemetry::link::{GroundLink, GroundSettings};
+
+const PREFIX: &str = "bench";
+
+struct Stage(Child);
+
+impl Drop for Stage {
+    fn drop(&mut self) {
+        // SIGTERM first so the stage removes its iceoryx2 node, then make sure.
+        unsafe { libc::kill(self.0.id() as i32, libc::SIGTERM) };
+        let t = Instant::now();
+        while t.elapsed() < Duration::from_secs(3) {
+            if let Ok(Some(_)) = self.0.try_wait() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .map(Path::to_owned)
+        .unwrap_or_default()
+}
+
+fn free_port() -> anyhow::Result<u16> {
+    Ok(std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port())
+}
+
+/// Writes a mission over `area_m` (the default mission's thermal camera at 60 m) with a
+/// telemetry section; returns its file and its grid's cells.
+fn write_mission(
+    dir: &Path,
+    vehicle: &str,
+    area_m: (f64, f64),
+    telemetry: &str,
+) -> anyhow::Result<(PathBuf, usize)> {
+    let repo = repo();
+    let text = format!(
+        r#"vehicle = "{vehicle}"
+[area]
+width_m = {w}
+height_m = {h}
+altitude_m = 60.0
+fov_x_deg = 32.7
+fov_y_deg = 26.4
+overlap_x = 0.1
+overlap_y = 0.1
+origin_lat_deg = 42.3868
+origin_lon_deg = -72.5301
+[prior]
+kind = "uniform"
+[world]
+target_x_m = 10.0
+target_y_m = 10.0
+[camera]
+source = "sim"
+target_frames = "{repo}/data-sample/sar_frames_val/person"
+empty_frames = "{repo}/data-sample/sar_frames_val/none"
+width = 640
+height = 512
+format = "gray8"
+[detector]
+model = "{repo}/models/sar.onnx"
+[planner]
+kind = "gain-rate"
+speed_mps = 20.0
+hover_s = 3.0
+false_alarm_delay_s = 60.0
+time_limit_s = 200000.0
+energy_budget_j = 5.0e7
+[output]
+dir = "{out}"
+{telemetry}
+[stages.camera]
+command = "camera-stage"
+[stages.detector]
+command = "detector-stage"
+[stages.planner]
+command = "planner-stage"
+[stages.telemetry]
+command = "telemetry-stage"
+"#,
+        w = area_m.0,
+        h = area_m.1,
+        repo = repo.display(),
+        out = dir.join("out").display(),
+    );
+    let path = dir.join(format!("{vehicle}.toml"));
+    std::fs::write(&path, text)?;
+    let mission = messages::mission::MissionFile::load(&path)?;
+    let cells = planner::setup::grid(&mission)?.len();
+    Ok((path, cells))
+}
+
+fn quantile(v: &mut [f64], q: f64) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * q).round() as usize]
+}
+
+/// One telemetry stage with a fake vehicle around it and a ground station connected.
+struct Rig {
+    _stage: Stage,
+    link: Link,
+    ground: GroundLink,
+    vehicle: String,
+    cells: usize,
+}
+
+impl Rig {
+    fn start(name: &str, area_m: (f64, f64), tls: Option<&Path>) -> anyhow::Result<Rig> {
+        let vehicle = format!("{name}{}", std::process::id());
+        let dir = std::env::temp_dir().join(format!("ground-bench-{vehicle}"));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir)?;
+        let port = free_port()?;
+        let (scheme, tls_lines) = match tls {
+            Some(certs) => (
+                "tls",
+                format!(
+                    "tls = {{ root_ca = \"{0}/ca.pem\", cert = \"{0}/vehicle.pem\", key = \"{0}/vehicle.key\" }}",
+                    certs.display()
+                ),
+            ),
+            None => ("tcp", String::new()),
+        };
+        let telemetry = format!(
+            "[telemetry]\nprefix = \"{PREFIX}\"\nlisten = [\"{scheme}/127.0.0.1:{port}\"]\nmap_rate_hz = 20.0\n{tls_lines}\n"
+        );
+        let (mission, cells) = write_mission(&dir, &vehicle, area_m, &telemetry)?;
+        let bin = repo().join("target/release/telemetry-stage");
+        if !bin.is_file() {
+            bail!(
+                "{} is missing: build the release binaries first",
+                bin.display()
+            );
+        }
+        let stage = Stage(
+            Process::new(&bin)
+                .arg("--mission")
+                .arg(&mission)
+                .stdout(Stdio::null())
+                .stderr(Stdio::inherit())
+                .spawn()
+                .context("starting telemetry-stage")?,
+        );
+        let link = Link::open(&vehicle, "planner")?;
+        let ground = GroundLink::open(&GroundSettings {
+            mode: "peer".into(),
+            connect: vec![format!("{scheme}/127.0.0.1:{port}")],
+            prefix: PREFIX.into(),
+            tls: tls.map(|c| messages::mission::TlsConfig {
+                root_ca: c.join("ca.pem"),
+                cert: c.join("ground.pem"),
+                key: c.join("ground.key"),
+            }),
+            ..GroundSettings::default()
+        })?;
+        Ok(Rig {
+            _stage: stage,
+            link,
+            ground,
+            vehicle,
+            cells,
+        })
+    }
+}
+
+/// Detection → alert at the ground, `n` times.
+fn alert_delays(rig: &Rig, n: usize) -> anyhow::Result<Vec<f64>> {
+    let frames = rig.link.frame_outbox(640 * 512)?;
+    let detections = rig.link.outbox::<Detection>()?;
+    let alerts = rig.link.outbox::<AlertEvent>()?;
+    let statuses = rig.link.outbox::<MissionStatus>()?;
+    // Wait until the ground hears the vehicle at all.
+    let t = Instant::now();
+    loop {
+        statuses.send(MissionStatus::default())?;
+        let heard = rig
+            .ground
+            .events(Duration::from_millis(100))
+            .into_iter()
+            .any(|e| matches!(e, Ok(GroundEvent::Status(_))));
+        if heard {
+            break;
+        }
+        if t.elapsed() > Duration::from_secs(20) {
+            bail!("the ground never heard the telemetry stage");
+        }
+    }
+    let mut delays = Vec::with_capacity(n);
+    for look in 1..=n as u64 {
+        let cell = (look as u32) % rig.cells as u32;
+        frames
+            .send_with(640 * 512, |buf| {
+                for b in buf.iter_mut() {
+                    b.write(60);
+                }
+                Ok::<_, std::convert::Infallible>(FrameHeader {
+                    sequence: look,
+                    waypoint_sequence: look,
+                    cell,
+                    timestamp_ns: unix_ns(),
+                    ..FrameHeader::packed(640, 512, PixelFormat::Gray8)
+                })
+            })?
+            .ok();
+        let sent = unix_ns();
+        let mut d = Detection {
+            frame_sequence: look,
+            waypoint_sequence: look,
+            capture_timestamp_ns: sent,
+            score: 0.9,
+            threshold: 0.5,
+            cell,
+            positive: 1,
+            tile_width: 256,
+            tile_height: 256,
+            tiles: 9,
+            ..Detection::default()
+        };
+        d.set_model_id("bench");
+        detections.send(d)?;
+        let event = |state: AlertCode| AlertEvent {
+            look,
+            time_s: look as f64,
+            version: WIRE_VERSION,
+            state: state as u32,
+            cell,
+            reserved: 0,
+        };
+        alerts.send(event(AlertCode::Open))?;
+        let t = Instant::now();
+        let got = loop {
+            let arrived = rig
+                .ground
+                .events(Duration::from_millis(200))
+                .into_iter()
+                .flatten()
+                .any(|e| matches!(e, GroundEvent::Alert(a) if a.look == look));
+            if arrived {
+                break Some(unix_ns());
+            }
+            if t.elapsed() > Duration::from_secs(5) {
+                break None;
+            }
+        };
+        match got {
+            Some(at) => delays.push((at.saturating_sub(sent)) as f64 / 1e6),
+            None => bail!("alert of look {look} never reached the ground"),
+        }
+        alerts.send(event(AlertCode::Rejected))?;
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    Ok(delays)
+}
+
+/// Ground joins: query → decode → map applied, `n` times, after the vehicle has sent a
+/// snapshot of its whole map.
+fn catch_up_times(rig: &Rig, n: usize) -> anyhow::Result<Vec<f64>> {
+    let snapshots = rig.link.snapshot_outbox(rig.cells * 8)?;
+    let commands = rig.link.inbox::<Command>()?;
+    let payload: Vec<u8> = (0..rig.cells)
+        .flat_map(|i| (1.0 / rig.cells as f64 * (1.0 + (i % 7) as f64 / 7.0)).to_le_bytes())
+        .collect();
+    let header = SnapshotHeader {
+        cells: rig.cells as u32,
+        version: WIRE_VERSION,
+        ..SnapshotHeader::default()
+    };
+    // Answer the stage's sync request with the snapshot, as the planner does.
+    let t = Instant::now();
+    let mut ready = false;
+    while !ready && t.elapsed() < Duration::from_secs(20) {
+        commands.wait(Duration::from_millis(100))?;
+        let syncs = commands
+            .drain()?
+            .iter()
+            .any(|c| CommandCode::from_raw(c.kind) == Some(CommandCode::Sync));
+        if syncs || t.elapsed() > Duration::from_secs(1) {
+            snapshots.send(header, &payload)?;
+        }
+        ready = rig
+            .ground
+            .catch_up(&rig.vehicle, Duration::from_secs(5))
+            .is_ok();
+    }
+    if !ready {
+        bail!("no catch-up answer");
+    }
+    let mut times = Vec::with_capacity(n);
+    for _ in 0..n {
+        let mut fleet = Fleet::new("bench");
+        let t = Instant::now();
+        let c = rig.ground.catch_up(&rig.vehicle, Duration::from_secs(10))?;
+        fleet.apply(&GroundEvent::CatchUp(c))?;
+        times.push(t.elapsed().as_secs_f64() * 1e3);
+        if fleet.vehicles[&rig.vehicle].map.len() != rig.cells {
+            bail!("the catch-up map has the wrong size");
+        }
+    }
+    Ok(times)
+}
+
+fn make_certs(dir: &Path) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir)?;
+    let ca_key = rcgen::KeyPair::generate()?;
+    let mut ca = rcgen::CertificateParams::new(Vec::<String>::new())?;
+    ca.is_ca = rcgen::IsCa::Ca(rcgen::BasicConstraints::Unconstrained);
+    ca.distinguished_name
+        .push(rcgen::DnType::CommonName, "bench CA");
+    let ca_cert = ca.self_signed(&ca_key)?;
+    let issuer = rcgen::Issuer::new(ca, ca_key);
+    std::fs::write(dir.join("ca.pem"), ca_cert.pem())?;
+    for (name, cn) in [("vehicle", "uav1"), ("ground", "ground-station")] {
+        let key = rcgen::KeyPair::generate()?;
+        let mut p = rcgen::CertificateParams::new(vec!["localhost".to_owned()])?;
+        p.subject_alt_names
+            .push(rcgen::SanType::IpAddress(std::net::IpAddr::from([
+                127, 0, 0, 1,
+            ])));
+        p.distinguished_name.push(rcgen::DnType::CommonName, cn);
+        let cert = p.signed_by(&key, &issuer)?;
+        std::fs::write(dir.join(format!("{name}.pem")), cert.pem())?;
+        std::fs::write(dir.join(format!("{name}.key")), key.serialize_pem())?;
+    }
+    Ok(())
+}
+
+fn main() -> anyhow::Result<()> {
+    let n = 200;
+    println!("# ground link over loopback ({n} alerts each)");
+    for tls in [false, true] {
+        let certs = std::env::temp_dir().join(format!("ground-bench-certs-{}", std::process::id()));
+        if tls {
+            make_certs(&certs)?;
+        }
+        let rig = Rig::start(
+            if tls { "bt" } else { "bp" },
+            (2000.0, 2000.0),
+            tls.then_some(certs.as_path()),
+        )?;
+        let mut d = alert_delays(&rig, n)?;
+        println!(
+            "detection → alert at the ground, {}: median {:.2} ms, p99 {:.2} ms",
+            if tls { "TLS (mutual)" } else { "plain TCP" },
+            quantile(&mut d, 0.5),
+            quantile(&mut d, 0.99)
+        );
+        drop(rig);
+        let _ = std::fs::remove_dir_all(&certs);
+    }
+    // The default mission's 2 km × 2 km, and an area of about a million cells.
+    for area in [(2000.0, 2000.0), (31_680.0, 25_330.0)] {
+        let rig = Rig::start("bc", area, None)?;
+        let mut t = catch_up_times(&rig, 10)?;
+        println!(
+            "catch-up of a ground joining mid-mission, {} cells: median {:.1} ms, worst {:.1} ms",
+            rig.cells,
+            quantile(&mut t, 0.5),
+            quantile(&mut t, 1.0)
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,22 @@
+//! `telemetry-stage --mission FILE`: the vehicle's bridge to the ground over zenoh (see the
+//! `telemetry` crate's `node` module). Started by `launch` when the mission has
+//! `[stages.telemetry]`.
+
+use anyhow::Context;
+use clap::Parser;
+use std::path::PathBuf;
+
+/// Bridges the vehicle's topics to zenoh and the ground's commands to the planner.
+#[derive(Parser)]
+#[command(version)]
+struct Args {
+    /// The mission file.
+    #[arg(long)]
+    mission: PathBuf,
+}
+
+fn main() -> anyhow::Result<()> {
+    let args = Args::parse();
+    telemetry::node::run(&args.mission)
+        .with_context(|| format!("telemetry stage for {}", args.mission.display()))
+}

@@ -1,0 +1,814 @@
+//! The vehicle side's domain: what the telemetry stage keeps between messages, without I/O.
+//!
+//! - [`MapMirror`] follows the planner's map from its snapshots and per-look changes and
+//!   turns them into [`MapDelta`]s at a bounded rate.
+//! - [`AlertBook`] joins a positive detection, its frame (as a JPEG with the best tile
+//!   outlined) and the planner's word on it, and keeps every alert on disk until the ground has
+//!   answered it, so a restarted telemetry loses none.
+//! - [`FrameStore`] holds copies of the last few frames, so an alert can show its photo.
+//! - [`check_command`] checks a ground command's form, range and age before it reaches the
+//!   planner.
+
+use crate::wire::{AlertMsg, AlertState, CommandKind, CommandMsg, DetectionMsg, MapDelta};
+use base64::Engine;
+use image::{ImageBuffer, Rgb, RgbImage};
+use messages::wire::{AlertCode, CommandCode};
+use messages::{
+    AlertEvent, Command, FrameHeader, FrameRef, MapChange, PixelFormat, SnapshotHeader,
+    WIRE_VERSION,
+};
+use std::collections::{BTreeMap, VecDeque};
+use std::path::{Path, PathBuf};
+
+/// Why the vehicle side could not keep something.
+#[derive(Debug, thiserror::Error)]
+pub enum BridgeError {
+    /// A snapshot's payload does not match its header.
+    #[error(
+        "map snapshot of {cells} cells and {path} path entries needs {needed} bytes, got {got}"
+    )]
+    Snapshot {
+        /// Cells.
+        cells: u32,
+        /// Path entries.
+        path: u32,
+        /// Bytes needed.
+        needed: usize,
+        /// Bytes got.
+        got: usize,
+    },
+    /// An alert file could not be written or read.
+    #[error("alert store {path}: {reason}")]
+    Store {
+        /// The file or folder.
+        path: PathBuf,
+        /// Why.
+        reason: String,
+    },
+    /// A frame could not be turned into a JPEG.
+    #[error("frame {sequence} cannot be encoded: {reason}")]
+    Jpeg {
+        /// The frame.
+        sequence: u64,
+        /// Why.
+        reason: String,
+    },
+}
+
+/// The planner's map as telemetry follows it. Probabilities are kept as `q_j · s` with one
+/// common scale `s`, so a per-look change (one cell set, every other cell scaled by the same
+/// factor, eq. `updateprob`) costs O(1) however large the map.
+#[derive(Debug, Default)]
+pub struct MapMirror {
+    q: Vec<f64>,
+    scale: f64,
+    path: Vec<u32>,
+    version: u64,
+    /// Product of the factors applied to unchanged cells since the last delta.
+    pending_scale: f64,
+    changed: BTreeMap<u32, ()>,
+    reset: bool,
+    records: u64,
+}
+
+impl MapMirror {
+    /// An empty mirror whose versions start at `first_version` (a restarted telemetry starts
+    /// from its clock, so its versions never repeat an earlier run's).
+    pub fn new(first_version: u64) -> MapMirror {
+        MapMirror {
+            scale: 1.0,
+            pending_scale: 1.0,
+            version: first_version,
+            ..MapMirror::default()
+        }
+    }
+
+    /// Whether a snapshot has been loaded.
+    pub fn is_ready(&self) -> bool {
+        !self.q.is_empty()
+    }
+
+    /// Cells.
+    pub fn len(&self) -> usize {
+        self.q.len()
+    }
+
+    /// Whether the mirror holds no map.
+    pub fn is_empty(&self) -> bool {
+        self.q.is_empty()
+    }
+
+    /// The current version.
+    pub fn version(&self) -> u64 {
+        self.version
+    }
+
+    /// Cells flown, in order.
+    pub fn path(&self) -> &[u32] {
+        &self.path
+    }
+
+    /// The probability of `cell`.
+    pub fn p(&self, cell: usize) -> f64 {
+        self.q[cell] * self.scale
+    }
+
+    /// Loads a whole-map snapshot: `cells` little-endian f64, then `path_len` u32.
+    pub fn load_snapshot(
+        &mut self,
+        header: &SnapshotHeader,
+        payload: &[u8],
+    ) -> Result<(), BridgeError> {
+        let (cells, path_len) = (header.cells, header.path_len);
+        let needed = cells as usize * 8 + path_len as usize * 4;
+        if payload.len() != needed {
+            return Err(BridgeError::Snapshot {
+                cells,
+                path: path_len,
+                needed,
+                got: payload.len(),
+            });
+        }
+        let (map, path) = payload.split_at(cells as usize * 8);
+        self.q = map
+            .chunks_exact(8)
+            .map(|b| f64::from_le_bytes(b.try_into().unwrap_or([0; 8])))
+            .collect();
+        self.path = path
+            .chunks_exact(4)
+            .map(|b| u32::from_le_bytes(b.try_into().unwrap_or([0; 4])))
+            .collect();
+        self.scale = 1.0;
+        self.pending_scale = 1.0;
+        self.changed.clear();
+        self.version += 1;
+        self.reset = true;
+        self.records = header.records;
+        Ok(())
+    }
+
+    /// Applies one record's change: its cell went from `p_before` to `p_after`, every other
+    /// cell was scaled by `(1 − p_after)/(1 − p_before)`. A change the loaded snapshot already
+    /// holds (an older record) or of a cell outside the map is ignored.
+    pub fn apply_change(&mut self, change: &MapChange) {
+        let (cell, p_before, p_after) = (change.cell, change.p_before, change.p_after);
+        if change.record <= self.records || cell as usize >= self.q.len() {
+            // Already in the snapshot loaded (or of another map).
+            return;
+        }
+        let factor = if p_before < 1.0 {
+            (1.0 - p_after) / (1.0 - p_before)
+        } else {
+            1.0
+        };
+        self.scale *= factor;
+        self.pending_scale *= factor;
+        if !(1e-150..=1e150).contains(&self.scale) || self.scale == 0.0 {
+            let s = self.scale;
+            for q in &mut self.q {
+                *q *= s;
+            }
+            self.scale = 1.0;
+        }
+        self.q[cell as usize] = if self.scale > 0.0 {
+            p_after / self.scale
+        } else {
+            p_after
+        };
+        self.changed.insert(cell, ());
+    }
+
+    /// Follows the path from the planner's statuses (sent after every record, in order):
+    /// a status with one more look than the path adds the cell the drone is over. Returns
+    /// `false` when statuses were missed (the path has a gap: ask for a snapshot).
+    pub fn note_status(&mut self, looks: u64, cell: u32) -> bool {
+        let have = self.path.len() as u64;
+        if looks == have + 1 {
+            self.path.push(cell);
+        }
+        looks <= have + 1
+    }
+
+    /// The changes since the last delta as a [`MapDelta`] (`None` when nothing changed). After
+    /// a snapshot the delta names no base the ground has, so the ground catches up.
+    pub fn take_delta(&mut self, vehicle: &str, searched: f64) -> Option<MapDelta> {
+        if self.reset {
+            self.reset = false;
+            self.changed.clear();
+            self.pending_scale = 1.0;
+            return Some(MapDelta {
+                vehicle: vehicle.to_owned(),
+                version: self.version,
+                base_version: u64::MAX,
+                scale: 1.0,
+                cells: Vec::new(),
+                searched,
+            });
+        }
+        if self.changed.is_empty() {
+            return None;
+        }
+        let cells = std::mem::take(&mut self.changed)
+            .into_keys()
+            .map(|c| (c, self.p(c as usize)))
+            .collect();
+        let delta = MapDelta {
+            vehicle: vehicle.to_owned(),
+            version: self.version + 1,
+            base_version: self.version,
+            scale: self.pending_scale,
+            cells,
+            searched,
+        };
+        self.version += 1;
+        self.pending_scale = 1.0;
+        Some(delta)
+    }
+
+    /// The whole map as little-endian f32, base64 (for a catch-up).
+    pub fn map_f32_base64(&self) -> String {
+        let bytes: Vec<u8> = (0..self.q.len())
+            .flat_map(|c| (self.p(c) as f32).to_le_bytes())
+            .collect();
+        base64::engine::general_purpose::STANDARD.encode(bytes)
+    }
+}
+
+/// Copies of the last frames, by sequence.
+#[derive(Debug, Default)]
+pub struct FrameStore {
+    frames: VecDeque<(FrameHeader, Vec<u8>)>,
+}
+
+/// Frames a [`FrameStore`] keeps.
+pub const FRAMES_KEPT: usize = 4;
+
+impl FrameStore {
+    /// Keeps a copy of a frame, dropping the oldest past [`FRAMES_KEPT`].
+    pub fn keep(&mut self, header: FrameHeader, pixels: &[u8]) {
+        if self.frames.len() == FRAMES_KEPT {
+            self.frames.pop_front();
+        }
+        self.frames.push_back((header, pixels.to_vec()));
+    }
+
+    /// The frame of `sequence`, if kept.
+    pub fn get(&self, sequence: u64) -> Option<(&FrameHeader, &[u8])> {
+        self.frames
+            .iter()
+            .find(|(h, _)| h.sequence == sequence)
+            .map(|(h, p)| (h, p.as_slice()))
+    }
+}
+
+/// Encodes a frame as JPEG with the rectangle `tile` (x, y, width, height) outlined in red.
+pub fn jpeg_with_tile(
+    header: &FrameHeader,
+    pixels: &[u8],
+    tile: [u32; 4],
+) -> Result<Vec<u8>, BridgeError> {
+    let bad = |reason: String| BridgeError::Jpeg {
+        sequence: header.sequence,
+        reason,
+    };
+    let frame = FrameRef::new(*header, pixels).map_err(|e| bad(e.to_string()))?;
+    let (w, h) = (frame.width(), frame.height());
+    let stride = frame.stride();
+    let format = frame.format();
+    let bpp = format.bytes_per_pixel();
+    let data = frame.data();
+    let mut img: RgbImage = ImageBuffer::from_fn(w, h, |x, y| {
+        let i = y as usize * stride + x as usize * bpp;
+        let px = &data[i..i + bpp];
+        match format {
+            PixelFormat::Gray8 => Rgb([px[0], px[0], px[0]]),
+            PixelFormat::Rgb8 | PixelFormat::Rgba8 => Rgb([px[0], px[1], px[2]]),
+            PixelFormat::Bgr8 => Rgb([px[2], px[1], px[0]]),
+        }
+    });
+    let [tx, ty, tw, th] = tile;
+    let red = Rgb([255, 0, 0]);
+    let (x1, y1) = ((tx + tw).min(w), (ty + th).min(h));
+    for t in 0..3u32 {
+        for x in tx.min(w)..x1 {
+            for y in [ty + t, y1.saturating_sub(1 + t)] {
+                if y < h {
+                    img.put_pixel(x, y, red);
+                }
+            }
+        }
+        for y in ty.min(h)..y1 {
+            for x in [tx + t, x1.saturating_sub(1 + t)] {
+                if x < w {
+                    img.put_pixel(x, y, red);
+                }
+            }
+        }
+    }
+    let mut out = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, 85)
+        .encode_image(&img)
+        .map_err(|e| bad(e.to_string()))?;
+    Ok(out)
+}
+
+/// Where an alert's cell lies, for its message.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CellPlace {
+    /// East, metres.
+    pub x_m: f64,
+    /// North, metres.
+    pub y_m: f64,
+    /// WGS84, if the area has an origin.
+    pub lat_lon: Option<(f64, f64)>,
+}
+
+/// The alerts the ground has not answered, kept in memory and on disk (one JSON file per
+/// alert, photo included) until the planner reports the ground's verdict.
+#[derive(Debug)]
+pub struct AlertBook {
+    vehicle: String,
+    dir: PathBuf,
+    alerts: BTreeMap<u64, AlertMsg>,
+    positives: BTreeMap<u64, (DetectionMsg, Option<String>)>,
+}
+
+impl AlertBook {
+    /// Opens the store in `dir` (created if missing) and loads the alerts a previous
+    /// telemetry left open. An unreadable file is reported and kept aside, never deleted.
+    pub fn open(vehicle: &str, dir: &Path) -> Result<(AlertBook, Vec<String>), BridgeError> {
+        let store = |reason: String| BridgeError::Store {
+            path: dir.to_owned(),
+            reason,
+        };
+        std::fs::create_dir_all(dir).map_err(|e| store(e.to_string()))?;
+        let mut alerts = BTreeMap::new();
+        let mut problems = Vec::new();
+        let entries = std::fs::read_dir(dir).map_err(|e| store(e.to_string()))?;
+        for entry in entries.flatten() {
+            let path = entry.path();
+            if path.extension().is_none_or(|e| e != "json") {
+                continue;
+            }
+            match std::fs::read_to_string(&path)
+                .map_err(|e| e.to_string())
+                .and_then(|t| serde_json::from_str::<AlertMsg>(&t).map_err(|e| e.to_string()))
+            {
+                Ok(a) => {
+                    alerts.insert(a.look, a);
+                }
+                Err(e) => problems.push(format!("{}: {e}", path.display())),
+            }
+        }
+        Ok((
+            AlertBook {
+                vehicle: vehicle.to_owned(),
+                dir: dir.to_owned(),
+                alerts,
+                positives: BTreeMap::new(),
+            },
+            problems,
+        ))
+    }
+
+    /// Alerts still open, oldest first.
+    pub fn open_alerts(&self) -> Vec<AlertMsg> {
+        self.alerts
+            .values()
+            .filter(|a| a.state.is_open())
+            .cloned()
+            .collect()
+    }
+
+    /// Notes a positive detection and, if its frame is at hand, its photo (made now, while
+    /// the frame is still kept).
+    pub fn positive(&mut self, detection: DetectionMsg, jpeg: Option<Vec<u8>>) {
+        let b64 = jpeg.map(|j| base64::engine::general_purpose::STANDARD.encode(j));
+        // Keep a handful: the planner's word follows within a loop turn.
+        while self.positives.len() >= 16 {
+            self.positives.pop_first();
+        }
+        self.positives.insert(detection.look, (detection, b64));
+    }
+
+    /// Applies the planner's word on an alert; returns the alert message to publish. An
+    /// open alert is written to disk before it is returned, a closed one removed.
+    pub fn planner_event(
+        &mut self,
+        event: &AlertEvent,
+        place: CellPlace,
+    ) -> Result<Option<AlertMsg>, BridgeError> {
+        let Some(code) = AlertCode::from_raw(event.state) else {
+            return Ok(None);
+        };
+        let state = match code {
+            AlertCode::Open => AlertState::Open,
+            AlertCode::Deferred => AlertState::Deferred,
+            AlertCode::Confirmed => AlertState::Confirmed,
+            AlertCode::Rejected => AlertState::Rejected,
+        };
+        let mut alert = match self.alerts.get(&event.look) {
+            Some(a) => a.clone(),
+            None => {
+                let (det, jpeg) = self
+                    .positives
+                    .get(&event.look)
+                    .filter(|(d, _)| d.cell == event.cell)
+                    .cloned()
+                    .map_or((None, None), |(d, j)| (Some(d), j));
+                AlertMsg {
+                    vehicle: self.vehicle.clone(),
+                    look: event.look,
+                    cell: event.cell,
+                    state,
+                    frame_sequence: det.as_ref().map_or(0, |d| d.frame_sequence),
+                    score: det.as_ref().map_or(0.0, |d| d.score),
+                    class_index: det.as_ref().map_or(0, |d| d.class_index),
+                    model: det.as_ref().map_or_else(String::new, |d| d.model.clone()),
+                    tile: det.as_ref().map_or([0; 4], |d| d.tile),
+                    x_m: place.x_m,
+                    y_m: place.y_m,
+                    lat_deg: place.lat_lon.map(|l| l.0),
+                    lon_deg: place.lat_lon.map(|l| l.1),
+                    time_s: event.time_s,
+                    jpeg_base64: jpeg,
+                    detected_unix_ns: det.as_ref().map_or(0, |d| d.detected_unix_ns),
+                }
+            }
+        };
+        alert.state = state;
+        let file = self.dir.join(format!("look-{}.json", event.look));
+        let store = |reason: String| BridgeError::Store {
+            path: file.clone(),
+            reason,
+        };
+        if state.is_open() {
+            let text = serde_json::to_string(&alert).map_err(|e| store(e.to_string()))?;
+            let tmp = file.with_extension("json.tmp");
+            std::fs::write(&tmp, text).map_err(|e| store(e.to_string()))?;
+            std::fs::rename(&tmp, &file).map_err(|e| store(e.to_string()))?;
+            self.alerts.insert(event.look, alert.clone());
+        } else {
+            self.alerts.remove(&event.look);
+            match std::fs::remove_file(&file) {
+                Ok(()) => {}
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+                Err(e) => return Err(store(e.to_string())),
+            }
+        }
+        self.positives.remove(&event.look);
+        Ok(Some(alert))
+    }
+}
+
+/// The area a command's numbers must fit.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CommandBounds {
+    /// Cells in the grid.
+    pub cells: u32,
+    /// Area extent east, metres.
+    pub width_m: f64,
+    /// Area extent north, metres.
+    pub height_m: f64,
+    /// Oldest a command may be, milliseconds.
+    pub ttl_ms: u64,
+}
+
+/// Most a ground clock may run ahead of the vehicle's before a command counts as bad.
+pub const CLOCK_SKEW_MS: u64 = 5_000;
+
+/// Checks a ground command's form, ranges and age and turns it into the planner's wire
+/// command; the error is the reason sent back to the ground.
+pub fn check_command(
+    c: &CommandMsg,
+    bounds: &CommandBounds,
+    now_ms: u64,
+) -> Result<Command, String> {
+    if c.id == 0 {
+        return Err("command id 0 is reserved".into());
+    }
+    if now_ms.saturating_sub(c.issued_unix_ms) > bounds.ttl_ms {
+        return Err(format!(
+            "stale: issued {} ms ago, older than {} ms",
+            now_ms.saturating_sub(c.issued_unix_ms),
+            bounds.ttl_ms
+        ));
+    }
+    if c.issued_unix_ms > now_ms + CLOCK_SKEW_MS {
+        return Err(format!(
+            "issued {} ms in the future: the ground station's clock is off",
+            c.issued_unix_ms - now_ms
+        ));
+    }
+    let mut out = Command {
+        id: c.id,
+        issued_unix_ms: c.issued_unix_ms,
+        version: WIRE_VERSION,
+        ..Command::default()
+    };
+    let alert_fields = |out: &mut Command| -> Result<(), String> {
+        let (Some(look), Some(cell)) = (c.look, c.cell) else {
+            return Err(format!("{:?} needs `look` and `cell`", c.kind));
+        };
+        if look == 0 {
+            return Err("`look` counts from 1".into());
+        }
+        if cell >= bounds.cells {
+            return Err(format!(
+                "cell {cell} is outside the grid of {} cells",
+                bounds.cells
+            ));
+        }
+        out.look = look;
+        out.cell = cell;
+        Ok(())
+    };
+    let no_extra = |what: &str| -> Result<(), String> {
+        if c.look.is_some() || c.cell.is_some() || c.prior.is_some() {
+            Err(format!("{what} takes no `look`, `cell` or `prior`"))
+        } else {
+            Ok(())
+        }
+    };
+    out.kind = match c.kind {
+        CommandKind::Confirm => {
+            alert_fields(&mut out)?;
+            CommandCode::Confirm
+        }
+        CommandKind::Reject => {
+            alert_fields(&mut out)?;
+            CommandCode::Reject
+        }
+        CommandKind::Abort => {
+            no_extra("abort")?;
+            CommandCode::Abort
+        }
+        CommandKind::ReturnHome => {
+            no_extra("return-home")?;
+            CommandCode::ReturnHome
+        }
+        CommandKind::NewPrior => {
+            let Some(p) = &c.prior else {
+                return Err("new-prior needs `prior`".into());
+            };
+            if c.look.is_some() || c.cell.is_some() {
+                return Err("new-prior takes no `look` or `cell`".into());
+            }
+            let inside = (0.0..=bounds.width_m).contains(&p.x_m)
+                && (0.0..=bounds.height_m).contains(&p.y_m);
+            if !inside {
+                return Err(format!(
+                    "prior centre ({}, {}) m lies outside the area of {} m × {} m",
+                    p.x_m, p.y_m, bounds.width_m, bounds.height_m
+                ));
+            }
+            if !(p.sigma_m.is_finite() && p.sigma_m > 0.0) {
+                return Err(format!("prior sigma_m must be positive, got {}", p.sigma_m));
+            }
+            if !(0.0..1.0).contains(&p.uniform_weight) {
+                return Err(format!(
+                    "prior uniform_weight must lie in [0, 1), got {}",
+                    p.uniform_weight
+                ));
+            }
+            out.prior_x_m = p.x_m;
+            out.prior_y_m = p.y_m;
+            out.prior_sigma_m = p.sigma_m;
+            out.prior_uniform_weight = p.uniform_weight;
+            CommandCode::NewPrior
+        }
+    } as u32;
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::wire::PriorMsg;
+
+    #[test]
+    fn the_mirror_follows_changes_and_its_deltas_rebuild_the_map() {
+        let mut m = MapMirror::new(100);
+        let map = [0.4f64, 0.3, 0.2, 0.1];
+        let payload: Vec<u8> = map
+            .iter()
+            .flat_map(|p| p.to_le_bytes())
+            .chain(7u32.to_le_bytes())
+            .collect();
+        let header = SnapshotHeader {
+            cells: 4,
+            path_len: 1,
+            records: 10,
+            version: WIRE_VERSION,
+            ..SnapshotHeader::default()
+        };
+        m.load_snapshot(&header, &payload).expect("snapshot");
+        assert_eq!(m.path(), &[7]);
+        assert!(
+            m.note_status(1, 7),
+            "a status of a look already in the path"
+        );
+        assert!(m.note_status(2, 3));
+        assert!(!m.note_status(4, 9), "a missed status is a gap");
+        assert_eq!(m.path(), &[7, 3]);
+        let reset = m.take_delta("v", 0.0).expect("reset delta");
+        assert_eq!(reset.base_version, u64::MAX, "the ground must catch up");
+        let mut ground: Vec<f64> = map.to_vec();
+        let mut ground_version = reset.version;
+        // Cell 0 seen empty (0.4 → 0.1), then cell 2 ruled out.
+        // A change the snapshot already holds is skipped.
+        m.apply_change(&MapChange {
+            record: 10,
+            cell: 1,
+            p_before: 0.3,
+            p_after: 0.0,
+            ..MapChange::default()
+        });
+        assert!(m.take_delta("v", 0.0).is_none());
+        for (record, cell, after) in [(11, 0u32, 0.1f64), (12, 2, 0.0)] {
+            let before = m.p(cell as usize);
+            m.apply_change(&MapChange {
+                record,
+                cell,
+                p_before: before,
+                p_after: after,
+                ..MapChange::default()
+            });
+            let d = m.take_delta("v", 0.5).expect("delta");
+            assert_eq!(d.base_version, ground_version);
+            for (i, p) in ground.iter_mut().enumerate() {
+                if !d.cells.iter().any(|c| c.0 as usize == i) {
+                    *p *= d.scale;
+                }
+            }
+            for &(c, p) in &d.cells {
+                ground[c as usize] = p;
+            }
+            ground_version = d.version;
+        }
+        // By hand: after the first update 0.1, 0.3·1.5, 0.2·1.5, 0.1·1.5; then cell 2 (0.3)
+        // goes to 0 and the rest scale by 1/0.7.
+        let want = [0.1 / 0.7, 0.45 / 0.7, 0.0, 0.15 / 0.7];
+        for c in 0..4 {
+            assert!((m.p(c) - want[c]).abs() < 1e-12, "mirror cell {c}");
+            assert!((ground[c] - want[c]).abs() < 1e-12, "ground cell {c}");
+        }
+        assert!(m.take_delta("v", 0.5).is_none(), "nothing changed since");
+        assert!(m.load_snapshot(&header, &payload[..10]).is_err());
+    }
+
+    fn bounds() -> CommandBounds {
+        CommandBounds {
+            cells: 100,
+            width_m: 500.0,
+            height_m: 400.0,
+            ttl_ms: 60_000,
+        }
+    }
+
+    fn command(kind: CommandKind) -> CommandMsg {
+        CommandMsg {
+            id: 9,
+            kind,
+            look: None,
+            cell: None,
+            prior: None,
+            issued_unix_ms: 1_000_000,
+            from: None,
+        }
+    }
+
+    #[test]
+    fn commands_are_checked_for_form_range_and_age() {
+        let now = 1_000_500;
+        let mut c = command(CommandKind::Confirm);
+        assert!(
+            check_command(&c, &bounds(), now)
+                .unwrap_err()
+                .contains("needs `look`")
+        );
+        c.look = Some(3);
+        c.cell = Some(100);
+        assert!(
+            check_command(&c, &bounds(), now)
+                .unwrap_err()
+                .contains("outside the grid")
+        );
+        c.cell = Some(42);
+        let ok = check_command(&c, &bounds(), now).expect("valid");
+        assert_eq!((ok.id, ok.look, ok.cell), (9, 3, 42));
+        assert_eq!(CommandCode::from_raw(ok.kind), Some(CommandCode::Confirm));
+        assert!(
+            check_command(&c, &bounds(), now + 61_000)
+                .unwrap_err()
+                .starts_with("stale")
+        );
+        assert!(
+            check_command(&c, &bounds(), now - 10_000)
+                .unwrap_err()
+                .contains("future")
+        );
+        let mut abort = command(CommandKind::Abort);
+        abort.look = Some(1);
+        assert!(check_command(&abort, &bounds(), now).is_err());
+        let mut prior = command(CommandKind::NewPrior);
+        assert!(check_command(&prior, &bounds(), now).is_err());
+        prior.prior = Some(PriorMsg {
+            x_m: 600.0,
+            y_m: 10.0,
+            sigma_m: 50.0,
+            uniform_weight: 0.1,
+        });
+        assert!(
+            check_command(&prior, &bounds(), now)
+                .unwrap_err()
+                .contains("outside the area")
+        );
+        prior.prior = Some(PriorMsg {
+            x_m: 100.0,
+            y_m: 10.0,
+            sigma_m: -1.0,
+            uniform_weight: 0.1,
+        });
+        assert!(
+            check_command(&prior, &bounds(), now)
+                .unwrap_err()
+                .contains("sigma")
+        );
+        let mut zero = command(CommandKind::Abort);
+        zero.id = 0;
+        assert!(check_command(&zero, &bounds(), now).is_err());
+    }
+
+    #[test]
+    fn open_alerts_survive_a_restart_and_closed_ones_are_gone() {
+        let dir = std::env::temp_dir().join(format!("alert-book-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let place = CellPlace {
+            x_m: 10.0,
+            y_m: 20.0,
+            lat_lon: None,
+        };
+        let (mut book, problems) = AlertBook::open("v", &dir).expect("open");
+        assert!(problems.is_empty());
+        let det = DetectionMsg {
+            vehicle: "v".into(),
+            frame_sequence: 5,
+            look: 4,
+            cell: 8,
+            score: 0.9,
+            threshold: 0.5,
+            positive: true,
+            class_index: 0,
+            model: "sar".into(),
+            tile: [0, 0, 8, 8],
+            detector_ms: 1.0,
+            detected_unix_ns: 1,
+        };
+        book.positive(det, Some(vec![0xFF, 0xD8]));
+        let event = |look, state: AlertCode| AlertEvent {
+            look,
+            time_s: 3.0,
+            version: WIRE_VERSION,
+            state: state as u32,
+            cell: 8,
+            reserved: 0,
+        };
+        let a = book
+            .planner_event(&event(4, AlertCode::Open), place)
+            .expect("stored")
+            .expect("an alert");
+        assert_eq!(a.score, 0.9);
+        assert!(a.jpeg_base64.is_some());
+        book.planner_event(&event(6, AlertCode::Deferred), place)
+            .expect("stored");
+        drop(book);
+        let (mut book, _) = AlertBook::open("v", &dir).expect("reopen");
+        let open = book.open_alerts();
+        assert_eq!(open.iter().map(|a| a.look).collect::<Vec<_>>(), vec![4, 6]);
+        assert_eq!(open[0].jpeg_base64, a.jpeg_base64, "the photo is kept");
+        book.planner_event(&event(4, AlertCode::Rejected), place)
+            .expect("closed");
+        drop(book);
+        let (book, _) = AlertBook::open("v", &dir).expect("reopen");
+        assert_eq!(book.open_alerts().len(), 1);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn the_photo_is_the_frame_with_its_tile_outlined() {
+        let header = FrameHeader {
+            sequence: 3,
+            ..FrameHeader::packed(32, 24, PixelFormat::Gray8)
+        };
+        let pixels = vec![90u8; 32 * 24];
+        let jpeg = jpeg_with_tile(&header, &pixels, [8, 4, 16, 12]).expect("encoded");
+        let img = image::load_from_memory(&jpeg).expect("decodes").to_rgb8();
+        assert_eq!(img.dimensions(), (32, 24));
+        let edge = img.get_pixel(8, 10);
+        let inside = img.get_pixel(16, 10);
+        assert!(edge[0] > 180 && edge[1] < 90, "outline red, got {edge:?}");
+        assert!((inside[0] as i32 - 90).abs() < 20 && (inside[1] as i32 - 90).abs() < 20);
+        assert!(jpeg_with_tile(&header, &pixels[..10], [0; 4]).is_err());
+    }
+}

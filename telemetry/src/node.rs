@@ -1,0 +1,485 @@
+//! The telemetry stage's process code: subscribes to the vehicle's iceoryx2 topics and
+//! publishes them under `<prefix>/<vehicle>/…` over zenoh, answers catch-up queries, declares
+//! a liveliness token per live stage, and hands the ground's commands to the planner.
+//!
+//! The camera → detector → planner path never waits on this stage: telemetry only subscribes
+//! to their topics (with safe overflow, so a slow telemetry drops its own oldest samples), and
+//! its one message into the loop, a command, is a non-blocking send the planner drains between
+//! looks. zenoh's callbacks run on zenoh's threads and only push into channels; every
+//! iceoryx2 port stays on the stage's own thread.
+
+use crate::bridge::{
+    AlertBook, BridgeError, CellPlace, CommandBounds, FrameStore, MapMirror, check_command,
+    jpeg_with_tile,
+};
+use crate::ground::unix_ms;
+use crate::keys::{Topic, alive_key, key};
+use crate::session::{SessionError, open_session};
+use crate::wire::{
+    CatchUp, CommandMsg, DetectionMsg, GridInfo, PoseMsg, ReplyMsg, ReplyOutcome, StatusMsg,
+    WaypointMsg, ZENOH_WIRE_VERSION,
+};
+use messages::mission::{MissionError, MissionFile};
+use messages::services::{Link, TransportError, live_nodes, stop_flag};
+use messages::wire::{CommandCode, NO_CELL, ReplyCode};
+use messages::{
+    AlertEvent, Command, CommandReply, Detection, MapChange, MissionState, MissionStatus,
+    WIRE_VERSION, Waypoint,
+};
+use planner::grid::Grid;
+use serde::Serialize;
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::Path;
+use std::sync::atomic::Ordering;
+use std::sync::mpsc;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+
+/// Why the telemetry stage stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum StageError {
+    /// The mission file is bad.
+    #[error(transparent)]
+    Mission(#[from] MissionError),
+    /// The mission has no `[telemetry]` section.
+    #[error("mission file {0} has no [telemetry] section")]
+    NoTelemetry(String),
+    /// The grid cannot be built.
+    #[error("the mission's grid: {0}")]
+    Grid(String),
+    /// iceoryx2 failed.
+    #[error(transparent)]
+    Transport(#[from] TransportError),
+    /// zenoh could not be set up.
+    #[error(transparent)]
+    Session(#[from] SessionError),
+    /// zenoh refused a declaration.
+    #[error("zenoh could not {action}: {message}")]
+    Zenoh {
+        /// What was being done.
+        action: String,
+        /// zenoh's error.
+        message: String,
+    },
+    /// The alert store failed.
+    #[error(transparent)]
+    Bridge(#[from] BridgeError),
+}
+
+fn zerr<E: std::fmt::Display>(action: impl Into<String>) -> impl FnOnce(E) -> StageError {
+    let action = action.into();
+    move |e| StageError::Zenoh {
+        action,
+        message: e.to_string(),
+    }
+}
+
+/// What the catch-up queryable answers from; the stage's thread keeps it current.
+struct Shared {
+    vehicle: String,
+    grid: GridInfo,
+    mirror: MapMirror,
+    status: Option<StatusMsg>,
+    pose: Option<PoseMsg>,
+    next: Option<WaypointMsg>,
+    alerts: Vec<crate::wire::AlertMsg>,
+    stages: Vec<String>,
+}
+
+impl Shared {
+    fn catch_up(&self) -> Option<CatchUp> {
+        self.mirror.is_ready().then(|| CatchUp {
+            wire_version: ZENOH_WIRE_VERSION,
+            vehicle: self.vehicle.clone(),
+            grid: self.grid.clone(),
+            map_version: self.mirror.version(),
+            map_f32_base64: self.mirror.map_f32_base64(),
+            path: self.mirror.path().to_vec(),
+            status: self.status.clone(),
+            pose: self.pose.clone(),
+            next: self.next.clone(),
+            alerts: self.alerts.clone(),
+            stages: self.stages.clone(),
+        })
+    }
+}
+
+/// The grid as the ground sees it.
+pub fn grid_info(grid: &Grid, mission: &MissionFile) -> GridInfo {
+    GridInfo {
+        cols: grid.cols,
+        rows: grid.rows,
+        cell_w_m: grid.cell_w,
+        cell_h_m: grid.cell_h,
+        altitude_m: mission.area.altitude_m,
+        origin_lat_deg: mission.area.origin_lat_deg,
+        origin_lon_deg: mission.area.origin_lon_deg,
+    }
+}
+
+/// The status message of a wire status.
+pub fn status_msg(vehicle: &str, s: &MissionStatus) -> StatusMsg {
+    StatusMsg {
+        vehicle: vehicle.to_owned(),
+        state: MissionState::from_raw(s.state)
+            .map_or("unknown", MissionState::name)
+            .to_owned(),
+        looks: s.looks,
+        time_s: s.time_s,
+        energy_j: s.energy_j,
+        searched: s.searched,
+        cell: s.cell,
+        false_alarms: s.false_alarms,
+        found_cell: (s.found_cell != NO_CELL).then_some(s.found_cell),
+        cells: s.cells,
+    }
+}
+
+fn finite(v: f64) -> Option<f64> {
+    v.is_finite().then_some(v)
+}
+
+/// How often stage liveliness is checked.
+const LIVENESS_EVERY: Duration = Duration::from_millis(250);
+/// How often a command the planner has not answered is handed over again.
+const RESEND_EVERY: Duration = Duration::from_millis(500);
+
+/// Runs the telemetry stage for the mission file at `mission_path` until asked to stop.
+pub fn run(mission_path: &Path) -> Result<(), StageError> {
+    let mission = MissionFile::load(mission_path)?;
+    let Some(cfg) = mission.telemetry.clone() else {
+        return Err(StageError::NoTelemetry(mission_path.display().to_string()));
+    };
+    let vehicle = mission.vehicle.clone();
+    let grid = planner::setup::grid(&mission).map_err(|e| StageError::Grid(e.to_string()))?;
+    let stop = stop_flag()?;
+    let link = Link::open(&vehicle, "telemetry")?;
+    let frames = link.frame_inbox()?;
+    let detections = link.inbox::<Detection>()?;
+    let waypoints = link.inbox::<Waypoint>()?;
+    let statuses = link.inbox::<MissionStatus>()?;
+    let changes = link.inbox::<MapChange>()?;
+    let alert_events = link.inbox::<AlertEvent>()?;
+    let replies = link.inbox::<CommandReply>()?;
+    let snapshots = link.snapshot_inbox()?;
+    let commands_out = link.outbox::<Command>()?;
+
+    let session = open_session(
+        "peer",
+        &cfg.listen,
+        &cfg.connect,
+        cfg.tls.as_ref(),
+        cfg.access_control.as_deref(),
+    )?;
+    let prefix = cfg.prefix.clone();
+    let publisher = |topic: Topic| {
+        session
+            .declare_publisher(key(&prefix, &vehicle, topic))
+            .wait()
+            .map_err(zerr(format!("declare the {} publisher", topic.name())))
+    };
+    let pub_pose = publisher(Topic::Pose)?;
+    let pub_status = publisher(Topic::Status)?;
+    let pub_detection = publisher(Topic::Detection)?;
+    let pub_alert = publisher(Topic::Alert)?;
+    let pub_map = publisher(Topic::Map)?;
+    let pub_waypoint = publisher(Topic::Waypoint)?;
+    let pub_reply = publisher(Topic::Reply)?;
+
+    let (book, problems) = AlertBook::open(&vehicle, &mission.output.alerts())?;
+    for p in problems {
+        eprintln!("alert store: kept aside an unreadable alert: {p}");
+    }
+    let mut book = book;
+    let shared = Arc::new(Mutex::new(Shared {
+        vehicle: vehicle.clone(),
+        grid: grid_info(&grid, &mission),
+        mirror: MapMirror::new(unix_ms() * 1000),
+        status: None,
+        pose: None,
+        next: None,
+        alerts: book.open_alerts(),
+        stages: Vec::new(),
+    }));
+
+    let state_key = key(&prefix, &vehicle, Topic::State);
+    let q_shared = shared.clone();
+    let q_key = state_key.clone();
+    let _queryable = session
+        .declare_queryable(&state_key)
+        .callback(move |query| {
+            let answer = q_shared
+                .lock()
+                .ok()
+                .and_then(|s| s.catch_up())
+                .and_then(|c| serde_json::to_vec(&c).ok());
+            let sent = match answer {
+                Some(bytes) => query.reply(&q_key, bytes).wait(),
+                None => query
+                    .reply_err("no map yet: the planner has not sent one")
+                    .wait(),
+            };
+            if let Err(e) = sent {
+                eprintln!("catch-up reply failed: {e}");
+            }
+        })
+        .wait()
+        .map_err(zerr("declare the catch-up queryable"))?;
+
+    let (cmd_tx, cmd_rx) = mpsc::channel::<Vec<u8>>();
+    let _commands_in = session
+        .declare_subscriber(key(&prefix, &vehicle, Topic::Command))
+        .callback(move |sample| {
+            let _ = cmd_tx.send(sample.payload().to_bytes().into_owned());
+        })
+        .wait()
+        .map_err(zerr("subscribe to commands"))?;
+
+    let bounds = CommandBounds {
+        cells: grid.len() as u32,
+        width_m: grid.cols as f64 * grid.cell_w,
+        height_m: grid.rows as f64 * grid.cell_h,
+        ttl_ms: (cfg.command_ttl_s * 1000.0) as u64,
+    };
+    let map_every = Duration::from_secs_f64(1.0 / cfg.map_rate_hz);
+    let mut tokens: BTreeMap<String, zenoh::liveliness::LivelinessToken> = BTreeMap::new();
+    let mut forwarded: BTreeMap<u64, (Command, Instant)> = BTreeMap::new();
+    let mut store = FrameStore::default();
+    let mut last_map = Instant::now() - map_every;
+    let mut last_liveness = Instant::now() - LIVENESS_EVERY;
+    let mut synced_at: Option<Instant> = None;
+    let mut have_snapshot = false;
+    let mut searched = 0.0;
+    let place = |cell: u32| {
+        let (x, y) = grid.centre((cell as usize).min(grid.len() - 1));
+        CellPlace {
+            x_m: x,
+            y_m: y,
+            lat_lon: grid.to_geo(x, y),
+        }
+    };
+    let reply = |id: u64, outcome: ReplyOutcome, reason: Option<String>| ReplyMsg {
+        vehicle: vehicle.clone(),
+        id,
+        outcome,
+        reason,
+    };
+
+    loop {
+        // Ask a (re)started planner for the whole state until its snapshot arrives.
+        if !have_snapshot && synced_at.is_none_or(|t| t.elapsed() >= RESEND_EVERY) {
+            commands_out.send(Command {
+                kind: CommandCode::Sync as u32,
+                version: WIRE_VERSION,
+                ..Command::default()
+            })?;
+            synced_at = Some(Instant::now());
+        }
+        alert_events.wait(Duration::from_millis(50))?;
+
+        while let Some(frame) = frames.receive()? {
+            let h = *frame.user_header();
+            store.keep(h, frame.payload());
+            let pose = PoseMsg {
+                vehicle: vehicle.clone(),
+                frame_sequence: h.sequence,
+                look: h.waypoint_sequence,
+                cell: h.cell,
+                x_m: h.x_m,
+                y_m: h.y_m,
+                altitude_m: h.altitude_m,
+                lat_deg: finite(h.latitude_deg),
+                lon_deg: finite(h.longitude_deg),
+                capture_unix_ns: h.timestamp_ns,
+            };
+            put(&pub_pose, &pose);
+            if let Ok(mut s) = shared.lock() {
+                s.pose = Some(pose);
+            }
+        }
+        for d in detections.drain()? {
+            let msg = DetectionMsg {
+                vehicle: vehicle.clone(),
+                frame_sequence: d.frame_sequence,
+                look: d.waypoint_sequence,
+                cell: d.cell,
+                score: d.score,
+                threshold: d.threshold,
+                positive: d.is_positive(),
+                class_index: d.class_index,
+                model: d.model_id(),
+                tile: [d.tile_x, d.tile_y, d.tile_width, d.tile_height],
+                detector_ms: d.latency_ns as f64 / 1e6,
+                detected_unix_ns: d.capture_timestamp_ns + d.latency_ns,
+            };
+            put(&pub_detection, &msg);
+            if msg.positive {
+                let jpeg = store.get(d.frame_sequence).and_then(|(h, px)| {
+                    jpeg_with_tile(h, px, msg.tile)
+                        .map_err(|e| eprintln!("alert photo: {e}"))
+                        .ok()
+                });
+                book.positive(msg, jpeg);
+            }
+        }
+        for w in waypoints.drain()? {
+            let msg = WaypointMsg {
+                vehicle: vehicle.clone(),
+                look: w.sequence,
+                cell: w.cell,
+                x_m: w.x_m,
+                y_m: w.y_m,
+                altitude_m: w.altitude_m,
+                lat_deg: finite(w.latitude_deg),
+                lon_deg: finite(w.longitude_deg),
+            };
+            put(&pub_waypoint, &msg);
+            if let Ok(mut s) = shared.lock() {
+                s.next = Some(msg);
+            }
+        }
+        if let Some((h, payload)) = snapshots.latest()? {
+            if let Ok(mut s) = shared.lock() {
+                match s.mirror.load_snapshot(&h, &payload) {
+                    Ok(()) => have_snapshot = true,
+                    Err(e) => eprintln!("refused a map snapshot: {e}"),
+                }
+            }
+            searched = h.searched;
+        }
+        for c in changes.drain()? {
+            searched = c.searched;
+            if let Ok(mut s) = shared.lock() {
+                s.mirror.apply_change(&c);
+            }
+        }
+        for e in alert_events.drain()? {
+            if let Some(alert) = book.planner_event(&e, place(e.cell))? {
+                put(&pub_alert, &alert);
+            }
+            if let Ok(mut s) = shared.lock() {
+                s.alerts = book.open_alerts();
+            }
+        }
+        for st in statuses.drain()? {
+            let msg = status_msg(&vehicle, &st);
+            put(&pub_status, &msg);
+            if let Ok(mut s) = shared.lock() {
+                s.status = Some(msg);
+                if have_snapshot && !s.mirror.note_status(st.looks, st.cell) {
+                    // Statuses were dropped: the path has a gap; ask for the whole state.
+                    have_snapshot = false;
+                    synced_at = None;
+                }
+            }
+        }
+        for r in replies.drain()? {
+            if forwarded.remove(&r.id).is_none() {
+                continue;
+            }
+            let outcome = match ReplyCode::from_raw(r.outcome) {
+                Some(ReplyCode::Applied) => ReplyOutcome::Applied,
+                Some(ReplyCode::Duplicate) => ReplyOutcome::Duplicate,
+                _ => ReplyOutcome::Refused,
+            };
+            let reason = Some(r.reason()).filter(|t| !t.is_empty());
+            put(&pub_reply, &reply(r.id, outcome, reason));
+        }
+        while let Ok(bytes) = cmd_rx.try_recv() {
+            match serde_json::from_slice::<CommandMsg>(&bytes) {
+                Err(e) => {
+                    let id = serde_json::from_slice::<serde_json::Value>(&bytes)
+                        .ok()
+                        .and_then(|v| v.get("id").and_then(serde_json::Value::as_u64))
+                        .unwrap_or(0);
+                    eprintln!("refused an unreadable command: {e}");
+                    put(
+                        &pub_reply,
+                        &reply(
+                            id,
+                            ReplyOutcome::Refused,
+                            Some(format!("unreadable command: {e}")),
+                        ),
+                    );
+                }
+                Ok(msg) => match check_command(&msg, &bounds, unix_ms()) {
+                    Err(reason) => {
+                        eprintln!("refused command {}: {reason}", msg.id);
+                        put(
+                            &pub_reply,
+                            &reply(msg.id, ReplyOutcome::Refused, Some(reason)),
+                        );
+                    }
+                    Ok(c) => {
+                        commands_out.send(c)?;
+                        forwarded.insert(c.id, (c, Instant::now()));
+                    }
+                },
+            }
+        }
+        let ttl = Duration::from_millis(bounds.ttl_ms);
+        forwarded.retain(|_, (c, _)| {
+            unix_ms().saturating_sub(c.issued_unix_ms) <= ttl.as_millis() as u64
+        });
+        for (c, at) in forwarded.values_mut() {
+            if at.elapsed() >= RESEND_EVERY {
+                commands_out.send(*c)?;
+                *at = Instant::now();
+            }
+        }
+        let stopping = stop.load(Ordering::SeqCst);
+        if stopping || last_map.elapsed() >= map_every {
+            let delta = shared
+                .lock()
+                .ok()
+                .and_then(|mut s| s.mirror.take_delta(&vehicle, searched));
+            if let Some(d) = delta {
+                put(&pub_map, &d);
+                last_map = Instant::now();
+            }
+        }
+        if last_liveness.elapsed() >= LIVENESS_EVERY {
+            last_liveness = Instant::now();
+            let prefix_len = vehicle.len() + 1;
+            let alive: BTreeSet<String> = live_nodes(&vehicle)?
+                .into_iter()
+                .map(|n| n[prefix_len..].to_owned())
+                .collect();
+            tokens.retain(|stage, _| alive.contains(stage));
+            for stage in &alive {
+                if !tokens.contains_key(stage) {
+                    let token = session
+                        .liveliness()
+                        .declare_token(alive_key(&prefix, &vehicle, stage))
+                        .wait()
+                        .map_err(zerr(format!("declare the liveliness of {stage}")))?;
+                    tokens.insert(stage.clone(), token);
+                }
+            }
+            if let Ok(mut s) = shared.lock() {
+                s.stages = alive.into_iter().collect();
+            }
+        }
+        // Checked after a pass, so what the planner published before launch stopped the
+        // stages (the final status and map) still goes out.
+        if stopping {
+            return Ok(());
+        }
+    }
+}
+
+/// Publishes `value` as JSON; a failed put is logged, never stops the stage (the ground
+/// catches up on the next message or query).
+fn put<T: Serialize>(publisher: &zenoh::pubsub::Publisher<'_>, value: &T) {
+    let bytes = match serde_json::to_vec(value) {
+        Ok(b) => b,
+        Err(e) => {
+            eprintln!("cannot encode a message for {}: {e}", publisher.key_expr());
+            return;
+        }
+    };
+    if let Err(e) = publisher.put(bytes).wait() {
+        eprintln!("zenoh put on {} failed: {e}", publisher.key_expr());
+    }
+}
