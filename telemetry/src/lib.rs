@@ -3,8 +3,10 @@
 //! several vehicles, shows the search on a web page and sends the ground team's commands back.
 //!
 //! Domain and transport are apart: [`wire`] and [`keys`] say what travels and where,
-//! [`ground`] is the ground station's picture of the fleet.
+//! [`ground`] is the ground station's picture of the fleet; [`record`] writes it to MCAP for
+//! Foxglove.
 
 pub mod ground;
 pub mod keys;
+pub mod record;
 pub mod wire;
