@@ -4,9 +4,10 @@
 //!
 //! Domain and transport are apart: [`wire`] and [`keys`] say what travels and where,
 //! [`ground`] is the ground station's picture of the fleet; [`record`] writes it to MCAP for
-//! Foxglove.
+//! Foxglove, [`plan`] exports a vehicle's search as a QGroundControl plan.
 
 pub mod ground;
 pub mod keys;
+pub mod plan;
 pub mod record;
 pub mod wire;
