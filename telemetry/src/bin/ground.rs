@@ -11,7 +11,9 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
-use telemetry::ground::{Fleet, GroundEvent};
+use telemetry::ground::{Fleet, GroundEvent, unix_ns};
+use telemetry::plan::PlanError;
+use telemetry::record::Recorder;
 use telemetry::keys::DEFAULT_PREFIX;
 use telemetry::link::{GroundLink, GroundSettings};
 use telemetry::wire::{CommandKind, PriorMsg, ReplyOutcome};
@@ -71,6 +73,19 @@ struct Follow {
     /// Stop once every vehicle seen has ended its mission.
     #[arg(long)]
     until_done: bool,
+    /// Record the mission's telemetry to this MCAP file (Foxglove schemas).
+    #[arg(long)]
+    record: Option<PathBuf>,
+    /// Write each vehicle's flown path and next waypoint as `<DIR>/<vehicle>.plan`
+    /// (QGroundControl), every 5 s and on exit.
+    #[arg(long)]
+    plan_dir: Option<PathBuf>,
+    /// Cruise speed written into the plans, m/s.
+    #[arg(long, default_value_t = 20.0)]
+    plan_speed_mps: f64,
+    /// Hold time per waypoint written into the plans, seconds.
+    #[arg(long, default_value_t = 3.0)]
+    plan_hover_s: f64,
 }
 
 #[derive(Subcommand)]
@@ -236,13 +251,74 @@ fn send(
     bail!("no answer from {vehicle} within {timeout_s} s")
 }
 
+/// What the station does with each event besides keeping it: print, record.
+struct Outputs<'a> {
+    follow: &'a Follow,
+    recorder: Option<Recorder>,
+}
+
+impl Outputs<'_> {
+    /// Applies `e` to the picture, then prints and records it.
+    fn take(&mut self, fleet: &mut Fleet, e: &GroundEvent) -> anyhow::Result<()> {
+        if let Err(err) = fleet.apply(e) {
+            eprintln!("ground: {err}");
+            return Ok(());
+        }
+        if self.follow.json {
+            println!("{}", json_line(e)?);
+        }
+        if let (Some(r), Some(v)) = (self.recorder.as_mut(), fleet.vehicles.get(e.vehicle())) {
+            r.record(e, v, unix_ns()).context("recording")?;
+        }
+        Ok(())
+    }
+
+    /// Writes `<plan_dir>/<vehicle>.plan` for every vehicle with something to show.
+    fn write_plans(&self, fleet: &Fleet) {
+        let Some(dir) = &self.follow.plan_dir else {
+            return;
+        };
+        for v in fleet.vehicles.values() {
+            let f = self.follow;
+            match telemetry::plan::qgc_plan(v, f.plan_speed_mps, f.plan_hover_s) {
+                Ok(plan) => {
+                    let path = dir.join(format!("{}.plan", v.vehicle));
+                    if let Err(e) = telemetry::plan::write_plan(&path, &plan) {
+                        eprintln!("ground: {e}");
+                    }
+                }
+                Err(PlanError::Empty { .. } | PlanError::NoGrid { .. }) => {}
+                Err(e) => eprintln!("ground: no plan: {e}"),
+            }
+        }
+    }
+}
+
+fn lock(fleet: &Mutex<Fleet>) -> anyhow::Result<std::sync::MutexGuard<'_, Fleet>> {
+    fleet
+        .lock()
+        .map_err(|_| anyhow::anyhow!("the fleet's lock is poisoned"))
+}
+
 fn follow(c: &Connection, f: &Follow) -> anyhow::Result<()> {
     let link = GroundLink::open(&settings(c, &c.mode, &c.listen)).context("opening zenoh")?;
     let fleet = Arc::new(Mutex::new(Fleet::new(&c.name)));
     let stop = stop_flag()?;
+    if let Some(dir) = &f.plan_dir {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("creating the plan folder {}", dir.display()))?;
+    }
+    let mut out = Outputs {
+        follow: f,
+        recorder: match &f.record {
+            Some(path) => Some(Recorder::create(path).context("starting the recording")?),
+            None => None,
+        },
+    };
     let started = Instant::now();
     let mut last_line = Instant::now();
     let mut last_resend = Instant::now();
+    let mut last_plan = Instant::now();
     let mut last_catch_up: std::collections::BTreeMap<String, Instant> = Default::default();
     loop {
         if stop.load(Ordering::SeqCst)
@@ -251,35 +327,26 @@ fn follow(c: &Connection, f: &Follow) -> anyhow::Result<()> {
         {
             break;
         }
-        let mut events = Vec::new();
-        for e in link.events(Duration::from_millis(100)) {
-            match e {
-                Ok(e) => events.push(e),
-                Err(err) => eprintln!("ground: {err}"),
-            }
-        }
+        let events = link.events(Duration::from_millis(100));
         let due: Vec<String> = {
-            let mut fl = fleet
-                .lock()
-                .map_err(|_| anyhow::anyhow!("fleet lock poisoned"))?;
-            for e in &events {
-                if let GroundEvent::Stage {
-                    stage,
-                    alive: true,
-                    vehicle,
-                } = e
-                {
-                    if stage == "telemetry" {
-                        fl.vehicle_mut(vehicle).needs_catch_up = true;
-                    }
-                }
-            }
+            let mut fl = lock(&fleet)?;
             for e in events {
-                if let Err(err) = fl.apply(&e) {
-                    eprintln!("ground: {err}");
-                }
-                if f.json {
-                    println!("{}", json_line(&e)?);
+                match e {
+                    Err(err) => eprintln!("ground: {err}"),
+                    Ok(e) => {
+                        if let GroundEvent::Stage {
+                            stage,
+                            alive: true,
+                            vehicle,
+                        } = &e
+                        {
+                            // Telemetry (re)appeared: what it had may have changed meanwhile.
+                            if stage == "telemetry" {
+                                fl.vehicle_mut(vehicle).needs_catch_up = true;
+                            }
+                        }
+                        out.take(&mut fl, &e)?;
+                    }
                 }
             }
             fl.vehicles
@@ -296,41 +363,29 @@ fn follow(c: &Connection, f: &Follow) -> anyhow::Result<()> {
         for vehicle in due {
             last_catch_up.insert(vehicle.clone(), Instant::now());
             match link.catch_up(&vehicle, Duration::from_secs(5)) {
-                Ok(c) => {
-                    let e = GroundEvent::CatchUp(c);
-                    let mut fl = fleet
-                        .lock()
-                        .map_err(|_| anyhow::anyhow!("fleet lock poisoned"))?;
-                    if let Err(err) = fl.apply(&e) {
-                        eprintln!("ground: {err}");
-                    }
-                    if f.json {
-                        println!("{}", json_line(&e)?);
-                    }
-                }
+                Ok(c) => out.take(&mut *lock(&fleet)?, &GroundEvent::CatchUp(c))?,
                 Err(err) => eprintln!("ground: {err}"),
             }
         }
         if last_resend.elapsed() >= Duration::from_secs(1) {
             last_resend = Instant::now();
-            let pending = fleet
-                .lock()
-                .map_err(|_| anyhow::anyhow!("fleet lock poisoned"))?
-                .to_resend(Duration::from_secs(60));
+            let pending = lock(&fleet)?.to_resend(Duration::from_secs(60));
             for p in pending {
                 if let Err(err) = link.send(&p.vehicle, &p.command) {
                     eprintln!("ground: {err}");
                 }
             }
         }
-        let fl = fleet
-            .lock()
-            .map_err(|_| anyhow::anyhow!("fleet lock poisoned"))?;
+        let fl = lock(&fleet)?;
         if !f.json && last_line.elapsed() >= Duration::from_secs(1) {
             last_line = Instant::now();
             for line in fl.status_lines() {
                 eprintln!("{line}");
             }
+        }
+        if last_plan.elapsed() >= Duration::from_secs(5) {
+            last_plan = Instant::now();
+            out.write_plans(&fl);
         }
         if f.until_done
             && !fl.vehicles.is_empty()
@@ -341,6 +396,15 @@ fn follow(c: &Connection, f: &Follow) -> anyhow::Result<()> {
         {
             break;
         }
+    }
+    out.write_plans(&*lock(&fleet)?);
+    if let Some(r) = out.recorder.take() {
+        let summary = r.finish().context("finishing the recording")?;
+        eprintln!(
+            "recorded {} messages to {}",
+            summary.total(),
+            summary.path.display()
+        );
     }
     Ok(())
 }
