@@ -5,7 +5,7 @@
 //! Domain and transport are apart. [`wire`] and [`keys`] say what travels and where. On the
 //! vehicle, [`bridge`] keeps the map, the alerts and the frames between messages and checks
 //! commands; [`node`] is the stage's loop. On the ground, [`ground`] is the station's picture
-//! of the fleet and [`link`] its zenoh side; [`record`] writes the picture to MCAP for
+//! of the fleet, [`link`] its zenoh side and [`web`] its local web page; [`record`] writes the picture to MCAP for
 //! Foxglove, [`plan`] exports a vehicle's search as a QGroundControl plan. [`session`] opens
 //! zenoh sessions for both sides.
 
@@ -17,4 +17,5 @@ pub mod node;
 pub mod plan;
 pub mod record;
 pub mod session;
+pub mod web;
 pub mod wire;
