@@ -7,4 +7,5 @@
 
 pub mod ground;
 pub mod keys;
+pub mod security;
 pub mod wire;
