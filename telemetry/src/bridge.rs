@@ -554,8 +554,8 @@ pub fn check_command(
             if c.look.is_some() || c.cell.is_some() {
                 return Err("new-prior takes no `look` or `cell`".into());
             }
-            let inside = (0.0..=bounds.width_m).contains(&p.x_m)
-                && (0.0..=bounds.height_m).contains(&p.y_m);
+            let inside =
+                (0.0..=bounds.width_m).contains(&p.x_m) && (0.0..=bounds.height_m).contains(&p.y_m);
             if !inside {
                 return Err(format!(
                     "prior centre ({}, {}) m lies outside the area of {} m × {} m",

@@ -7,7 +7,7 @@
 //! commands; [`node`] is the stage's loop. On the ground, [`ground`] is the station's picture
 //! of the fleet, [`link`] its zenoh side and [`web`] its local web page; [`record`] writes the picture to MCAP for
 //! Foxglove, [`plan`] exports a vehicle's search as a QGroundControl plan. [`session`] opens
-//! zenoh sessions for both sides.
+//! zenoh sessions for both sides, with [`security`]'s mutual TLS and access control.
 
 pub mod bridge;
 pub mod ground;
@@ -16,6 +16,7 @@ pub mod link;
 pub mod node;
 pub mod plan;
 pub mod record;
+pub mod security;
 pub mod session;
 pub mod web;
 pub mod wire;

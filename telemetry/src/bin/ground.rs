@@ -12,10 +12,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use telemetry::ground::{Fleet, GroundEvent, unix_ns};
-use telemetry::plan::PlanError;
-use telemetry::record::Recorder;
 use telemetry::keys::DEFAULT_PREFIX;
 use telemetry::link::{GroundLink, GroundSettings};
+use telemetry::plan::PlanError;
+use telemetry::record::Recorder;
 use telemetry::wire::{CommandKind, PriorMsg, ReplyOutcome};
 
 /// The ground station of the search drones.
