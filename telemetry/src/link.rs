@@ -213,6 +213,33 @@ impl GroundLink {
 
     /// Sends a command to `vehicle`.
     pub fn send(&self, vehicle: &str, command: &CommandMsg) -> Result<(), LinkError> {
+        self.sender().send(vehicle, command)
+    }
+
+    /// Sends raw bytes on `vehicle`'s command key (for tests of malformed commands).
+    pub fn send_raw(&self, vehicle: &str, bytes: Vec<u8>) -> Result<(), LinkError> {
+        self.sender().send_raw(vehicle, bytes)
+    }
+
+    /// A handle that sends commands from any thread (the web page's).
+    pub fn sender(&self) -> CommandSender {
+        CommandSender {
+            session: self.session.clone(),
+            prefix: self.prefix.clone(),
+        }
+    }
+}
+
+/// Sends commands over the ground station's session; cheap to clone, usable from any thread.
+#[derive(Clone)]
+pub struct CommandSender {
+    session: zenoh::Session,
+    prefix: String,
+}
+
+impl CommandSender {
+    /// Sends a command to `vehicle`.
+    pub fn send(&self, vehicle: &str, command: &CommandMsg) -> Result<(), LinkError> {
         let bytes = serde_json::to_vec(command).map_err(|e| LinkError::Decode {
             key: key(&self.prefix, vehicle, Topic::Command),
             reason: e.to_string(),
@@ -220,7 +247,7 @@ impl GroundLink {
         self.send_raw(vehicle, bytes)
     }
 
-    /// Sends raw bytes on `vehicle`'s command key (for tests of malformed commands).
+    /// Sends raw bytes on `vehicle`'s command key.
     pub fn send_raw(&self, vehicle: &str, bytes: Vec<u8>) -> Result<(), LinkError> {
         self.session
             .put(key(&self.prefix, vehicle, Topic::Command), bytes)

@@ -324,6 +324,13 @@ pub fn run(mission_path: &Path) -> Result<(), StageError> {
             }
         }
         for w in waypoints.drain()? {
+            if w.mission_over() && (w.x_m, w.y_m) == (w.from_x_m, w.from_y_m) {
+                // The mission is over and the drone holds where it is: nothing is next.
+                if let Ok(mut s) = shared.lock() {
+                    s.next = None;
+                }
+                continue;
+            }
             let msg = WaypointMsg {
                 vehicle: vehicle.clone(),
                 look: w.sequence,

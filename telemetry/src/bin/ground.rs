@@ -64,6 +64,9 @@ struct Connection {
 
 #[derive(ClapArgs)]
 struct Follow {
+    /// Serve the live web page on this address (e.g. `127.0.0.1:8080`).
+    #[arg(long)]
+    http: Option<std::net::SocketAddr>,
     /// One JSON line per event on stdout instead of status lines.
     #[arg(long)]
     json: bool,
@@ -314,6 +317,21 @@ fn follow(c: &Connection, f: &Follow) -> anyhow::Result<()> {
             Some(path) => Some(Recorder::create(path).context("starting the recording")?),
             None => None,
         },
+    };
+    let _web = match f.http {
+        Some(addr) => {
+            let sender = link.sender();
+            let sink: telemetry::web::CommandSink = Arc::new(move |vehicle, command| {
+                if let Err(e) = sender.send(vehicle, &command) {
+                    eprintln!("ground: {e}");
+                }
+            });
+            let web = telemetry::web::serve(addr, fleet.clone(), sink)
+                .with_context(|| format!("serving the web page on {addr}"))?;
+            eprintln!("ground: the live page is at {}", web.url());
+            Some(web)
+        }
+        None => None,
     };
     let started = Instant::now();
     let mut last_line = Instant::now();
