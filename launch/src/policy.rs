@@ -83,6 +83,7 @@ mod tests {
             max_restarts: 3,
             backoff_ms: 100,
             backoff_max_ms: 250,
+            nice: 0,
         }
     }
 

@@ -92,6 +92,7 @@ pub fn spawn(
     stage: &str,
     program: &Path,
     args: &[String],
+    nice: i32,
     log: &Sender<Output>,
 ) -> Result<Child, SpawnError> {
     let mut cmd = Command::new(program);
@@ -100,10 +101,14 @@ pub fn spawn(
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .process_group(0);
-    // SAFETY: prctl is async-signal-safe; the closure touches no memory of the parent.
+    // SAFETY: prctl and setpriority are async-signal-safe; the closure touches no memory of
+    // the parent.
     unsafe {
-        cmd.pre_exec(|| {
+        cmd.pre_exec(move || {
             if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM as libc::c_ulong) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            if nice > 0 && libc::setpriority(libc::PRIO_PROCESS, 0, nice) != 0 {
                 return Err(std::io::Error::last_os_error());
             }
             // If launch died between fork and prctl, the signal would never come.

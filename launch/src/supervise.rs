@@ -179,6 +179,7 @@ fn watch_status(
 struct Stage {
     program: PathBuf,
     args: Vec<String>,
+    nice: i32,
     child: Option<Child>,
     restarts: u32,
     started: Instant,
@@ -218,7 +219,7 @@ pub fn run(prepared: Prepared, options: &Options) -> Result<Outcome, LaunchError
         let mut args = vec!["--mission".to_owned(), path.display().to_string()];
         args.extend(cfg.args.iter().cloned());
         let program = resolve(name, &cfg.command)?;
-        let child = spawn(name, &program, &args, &log_tx)?;
+        let child = spawn(name, &program, &args, cfg.nice, &log_tx)?;
         say(
             &bar,
             format!("[launch] started {name} (pid {})", child.id()),
@@ -228,6 +229,7 @@ pub fn run(prepared: Prepared, options: &Options) -> Result<Outcome, LaunchError
             Stage {
                 program,
                 args,
+                nice: cfg.nice,
                 child: Some(child),
                 restarts: 0,
                 started: Instant::now(),
@@ -293,7 +295,7 @@ fn supervise(
             let Some(stage) = stages.get_mut(&name) else {
                 continue;
             };
-            match spawn(&name, &stage.program, &stage.args, log_tx) {
+            match spawn(&name, &stage.program, &stage.args, stage.nice, log_tx) {
                 Ok(child) => {
                     say(
                         bar,

@@ -315,6 +315,10 @@ pub struct StageConfig {
     /// Longest delay between restarts, milliseconds.
     #[serde(default = "default_backoff_max")]
     pub backoff_max_ms: u64,
+    /// Scheduling niceness, 0 (as launch) to 19 (yields the CPU to every other stage): a
+    /// best-effort stage such as telemetry runs niced so it never takes the loop's cores.
+    #[serde(default)]
+    pub nice: i32,
 }
 
 fn default_restart() -> RestartPolicy {
@@ -758,6 +762,12 @@ impl MissionFile {
             if s.command.trim().is_empty() {
                 return Err(bad(&format!("stages.{name}.command"), "is empty".into()));
             }
+            if !(0..=19).contains(&s.nice) {
+                return Err(bad(
+                    &format!("stages.{name}.nice"),
+                    format!("must lie in 0..=19, got {}", s.nice),
+                ));
+            }
             if s.backoff_max_ms < s.backoff_ms {
                 return Err(bad(
                     &format!("stages.{name}.backoff_max_ms"),
@@ -951,5 +961,42 @@ command = "planner-stage"
         let e = MissionFile::parse(&text, Path::new("m.toml")).unwrap_err();
         let s = e.to_string();
         assert!(s.contains("hovr") && s.contains("line"), "{s}");
+    }
+
+    #[test]
+    fn a_telemetry_stage_needs_its_section_and_usable_endpoints() {
+        let stage = "\n[stages.telemetry]\ncommand = \"telemetry-stage\"\n";
+        let section = |body: &str| format!("\n[telemetry]\n{body}\n");
+        let parse = |text: String| MissionFile::parse(&text, Path::new("m.toml"));
+        let e = parse(valid() + stage).unwrap_err();
+        assert!(e.to_string().contains("`telemetry` is missing"), "{e}");
+        let e = parse(valid() + &section("listen = []") + stage).unwrap_err();
+        assert!(e.to_string().contains("`telemetry.listen`"), "{e}");
+        let e = parse(valid() + &section("listen = [\"udp/1.2.3.4:1\"]") + stage).unwrap_err();
+        assert!(e.to_string().contains("`telemetry.listen[0]`"), "{e}");
+        let e = parse(valid() + &section("listen = [\"tls/127.0.0.1:7447\"]") + stage).unwrap_err();
+        assert!(
+            e.to_string().contains("`telemetry.tls` is not given"),
+            "{e}"
+        );
+        let e = parse(
+            valid() + &section("listen = [\"tcp/127.0.0.1:7447\"]\nprefix = \"a//b\"") + stage,
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("`telemetry.prefix`"), "{e}");
+        let m =
+            parse(valid() + &section("listen = [\"tcp/127.0.0.1:7447\"]") + stage).expect("valid");
+        assert_eq!(
+            m.stage_names(),
+            ["camera", "detector", "planner", "telemetry"]
+        );
+        assert_eq!(m.telemetry.expect("section").prefix, "sar");
+    }
+
+    #[test]
+    fn a_remote_ground_needs_a_telemetry_stage() {
+        let text = valid().replace("hover_s = 3.0", "hover_s = 3.0\nground = \"remote\"");
+        let e = MissionFile::parse(&text, Path::new("m.toml")).unwrap_err();
+        assert!(e.to_string().contains("`planner.ground`"), "{e}");
     }
 }

@@ -229,18 +229,26 @@ impl Link {
         })
     }
 
-    /// A receiver of `T` messages on their topic.
+    /// A receiver of `T` messages on their topic, woken by their event.
     pub fn inbox<T: Message>(&self) -> Result<Inbox<T>, TransportError> {
+        let mut inbox = self.inbox_unwoken::<T>()?;
+        inbox.listener = Some(self.event(T::EVENT)?.1);
+        Ok(inbox)
+    }
+
+    /// A receiver of `T` messages that is only drained, never waited on (it sleeps on another
+    /// inbox's event). It has no listener: a listener nobody waits on fills up with
+    /// notifications, and every sender's notify then pays for it.
+    pub fn inbox_unwoken<T: Message>(&self) -> Result<Inbox<T>, TransportError> {
         let (name, sn) = self.service_id(T::TOPIC)?;
         let service = self.message_service::<T>(&name, &sn)?;
         let subscriber = service
             .subscriber_builder()
             .create()
             .map_err(ice("create a subscriber", &name))?;
-        let (_, listener) = self.event(T::EVENT)?;
         Ok(Inbox {
             subscriber,
-            listener,
+            listener: None,
             name,
         })
     }
@@ -343,24 +351,42 @@ impl Link {
         })
     }
 
-    /// A receiver of frames.
+    /// A receiver of frames, woken by the camera's event.
     pub fn frame_inbox(&self) -> Result<FrameInbox, TransportError> {
+        let mut inbox = self.frame_inbox_unwoken()?;
+        inbox.listener = Some(self.event(FRAMES_TOPIC)?.1);
+        Ok(inbox)
+    }
+
+    /// A receiver of frames that is only drained, never waited on (see
+    /// [`Link::inbox_unwoken`]).
+    pub fn frame_inbox_unwoken(&self) -> Result<FrameInbox, TransportError> {
         let (name, service) = self.frame_service()?;
         let subscriber = service
             .subscriber_builder()
             .create()
             .map_err(ice("create the frame subscriber", &name))?;
-        let (_, listener) = self.event(FRAMES_TOPIC)?;
         Ok(FrameInbox {
             subscriber,
-            listener,
+            listener: None,
             name,
         })
     }
 }
 
 /// Sleeps on `listener` for at most `timeout`; an interrupting signal counts as a wake-up.
-fn wait_on(listener: &Listener<Ipc>, timeout: Duration, name: &str) -> Result<(), TransportError> {
+fn wait_on(
+    listener: Option<&Listener<Ipc>>,
+    timeout: Duration,
+    name: &str,
+) -> Result<(), TransportError> {
+    let Some(listener) = listener else {
+        return Err(TransportError::Iceoryx {
+            action: "wait",
+            service: name.to_owned(),
+            message: "this receiver was opened without a wake-up (it is only drained)".into(),
+        });
+    };
     match listener.timed_wait(|_| {}, timeout) {
         Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(()),
         Err(e) => Err(ice("wait", name)(e)),
@@ -388,7 +414,7 @@ impl<T: Message> Outbox<T> {
 /// Receives `T` messages, sleeping on their event between arrivals.
 pub struct Inbox<T: Message> {
     subscriber: Subscriber<Ipc, T, ()>,
-    listener: Listener<Ipc>,
+    listener: Option<Listener<Ipc>>,
     name: String,
 }
 
@@ -396,7 +422,7 @@ impl<T: Message> Inbox<T> {
     /// Sleeps until a sender notifies or `timeout` passes (no polling), consuming the wake-up.
     /// A signal that interrupts the sleep is a wake-up too, so the caller sees its stop flag.
     pub fn wait(&self, timeout: Duration) -> Result<(), TransportError> {
-        wait_on(&self.listener, timeout, &self.name)
+        wait_on(self.listener.as_ref(), timeout, &self.name)
     }
 
     /// Every message received since the last call, oldest first.
@@ -464,14 +490,14 @@ pub type FrameSample = Sample<Ipc, [u8], FrameHeader>;
 /// Receives frames without copying, sleeping on their event between arrivals.
 pub struct FrameInbox {
     subscriber: Subscriber<Ipc, [u8], FrameHeader>,
-    listener: Listener<Ipc>,
+    listener: Option<Listener<Ipc>>,
     name: String,
 }
 
 impl FrameInbox {
     /// Sleeps until a camera notifies or `timeout` passes (no polling); a signal wakes it too.
     pub fn wait(&self, timeout: Duration) -> Result<(), TransportError> {
-        wait_on(&self.listener, timeout, &self.name)
+        wait_on(self.listener.as_ref(), timeout, &self.name)
     }
 
     /// The oldest frame not yet received, if any.

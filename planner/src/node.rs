@@ -556,7 +556,8 @@ pub fn run(mission_path: &Path) -> Result<StageExit, StageError> {
         replies: link.outbox::<CommandReply>()?,
         snapshots: link.snapshot_outbox(cells * 12)?,
         detections: link.inbox::<Detection>()?,
-        commands: link.inbox::<Command>()?,
+        // Commands wake the planner through the detections' listener (one shared event).
+        commands: link.inbox_unwoken::<Command>()?,
     };
     let mut stage = Stage {
         mission,
@@ -654,7 +655,7 @@ pub fn run(mission_path: &Path) -> Result<StageExit, StageError> {
             let left = verdict_wait.saturating_sub(since.elapsed());
             stage
                 .ports
-                .commands
+                .detections
                 .wait(left.clamp(Duration::from_millis(1), Duration::from_millis(200)))?;
             // Detections that arrive meanwhile are resends of the held look: drop them.
             stage.ports.detections.drain()?;

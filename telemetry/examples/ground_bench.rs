@@ -3,7 +3,9 @@
 //! - delay from a detection published on the vehicle to its alert at the ground station
 //!   (median and p99), plain TCP and TLS with mutual authentication;
 //! - catch-up time of a ground station joining mid-mission (query → decoded map applied),
-//!   with the default mission's 5,056-cell map and with a 1,000,000-cell map.
+//!   with the default mission's 5,056-cell map and with a 1,000,000-cell map;
+//! - the loop's time per cell on the default mission with telemetry running (and a ground
+//!   station following it) against without the telemetry stage, `--loops N` runs each.
 //!
 //! The bench plays the camera, detector and planner over iceoryx2 (a frame, its positive
 //! detection, the planner's alert and status), so only telemetry and zenoh are timed.
@@ -356,7 +358,90 @@ fn make_certs(dir: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The default mission, made absolute, flown under `launch` with or without telemetry;
+/// returns the loop's (median, p99) per cell and the detector's median, ms.
+fn fly_default(with_telemetry: bool, run: usize) -> anyhow::Result<(f64, f64, f64)> {
+    let repo = repo();
+    let text = std::fs::read_to_string(repo.join("missions/default.toml"))?;
+    let vehicle = format!("bl{}{}{run}", std::process::id(), u8::from(with_telemetry));
+    let dir = std::env::temp_dir().join(format!("ground-bench-{vehicle}"));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir)?;
+    let port = free_port()?;
+    let mut text = text
+        .replace("\"../", &format!("\"{}/", repo.display()))
+        .replace("vehicle = \"uav1\"", &format!("vehicle = \"{vehicle}\""))
+        .replace(
+            &format!("dir = \"{}/out/mission\"", repo.display()),
+            &format!("dir = \"{}\"", dir.join("out").display()),
+        )
+        .replace("tcp/127.0.0.1:7447", &format!("tcp/127.0.0.1:{port}"));
+    if !with_telemetry {
+        let cut = |text: &str, from: &str, to: Option<&str>| -> anyhow::Result<String> {
+            let a = text.find(from).context("section not found")?;
+            let b = match to {
+                Some(t) => a + text[a..].find(t).context("end not found")?,
+                None => text.len(),
+            };
+            Ok(format!("{}{}", &text[..a], &text[b..]))
+        };
+        text = cut(&text, "[telemetry]", Some("[stages.camera]"))?;
+        text = cut(&text, "[stages.telemetry]", None)?;
+    }
+    let mission = dir.join("mission.toml");
+    std::fs::write(&mission, &text)?;
+    // With telemetry, a ground station follows the whole flight: the real `ground` binary,
+    // niced, since on a real mission it runs on another machine, not on the vehicle's cores.
+    let events_log = dir.join("ground.jsonl");
+    let ground = if with_telemetry {
+        Some(Stage(
+            Process::new("nice")
+                .args(["-n", "19"])
+                .arg(repo.join("target/release/ground"))
+                .args(["--connect", &format!("tcp/127.0.0.1:{port}"), "--json"])
+                .stdout(std::fs::File::create(&events_log)?)
+                .stderr(Stdio::null())
+                .spawn()
+                .context("starting the ground station")?,
+        ))
+    } else {
+        None
+    };
+    let status = Process::new(repo.join("target/release/launch"))
+        .arg(&mission)
+        .arg("--no-progress")
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()?;
+    drop(ground);
+    let events = with_telemetry
+        .then(|| std::fs::read_to_string(&events_log).map(|t| t.lines().count()))
+        .transpose()?;
+    if status.code() != Some(0) {
+        bail!("the default mission did not find the target ({status})");
+    }
+    let result: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("out/result.json"))?)?;
+    let t = &result["timing"];
+    if let Some(n) = events {
+        eprintln!("  (the ground station received {n} events)");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok((
+        t["loop_median_ms"].as_f64().unwrap_or(f64::NAN),
+        t["loop_p99_ms"].as_f64().unwrap_or(f64::NAN),
+        t["detector_median_ms"].as_f64().unwrap_or(f64::NAN),
+    ))
+}
+
 fn main() -> anyhow::Result<()> {
+    let loops: usize = std::env::args()
+        .skip_while(|a| a != "--loops")
+        .nth(1)
+        .map(|v| v.parse())
+        .transpose()
+        .context("--loops takes a number")?
+        .unwrap_or(2);
     let n = 200;
     println!("# ground link over loopback ({n} alerts each)");
     for tls in [false, true] {
@@ -389,6 +474,16 @@ fn main() -> anyhow::Result<()> {
             quantile(&mut t, 0.5),
             quantile(&mut t, 1.0)
         );
+    }
+    println!("# the default mission's loop per cell, {loops} runs each, alternating");
+    for run in 0..loops {
+        for with in [false, true] {
+            let (median, p99, detector) = fly_default(with, run)?;
+            println!(
+                "{} telemetry: loop median {median:.2} ms, p99 {p99:.2} ms (detector {detector:.2} ms)",
+                if with { "with   " } else { "without" }
+            );
+        }
     }
     Ok(())
 }

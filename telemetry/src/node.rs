@@ -155,13 +155,15 @@ pub fn run(mission_path: &Path) -> Result<(), StageError> {
     let grid = planner::setup::grid(&mission).map_err(|e| StageError::Grid(e.to_string()))?;
     let stop = stop_flag()?;
     let link = Link::open(&vehicle, "telemetry")?;
-    let frames = link.frame_inbox()?;
-    let detections = link.inbox::<Detection>()?;
-    let waypoints = link.inbox::<Waypoint>()?;
-    let statuses = link.inbox::<MissionStatus>()?;
-    let changes = link.inbox::<MapChange>()?;
+    // One wake-up: the planner's outputs (it publishes after every record). The rest is
+    // drained on each pass, with no listener of its own to fill up (see `inbox_unwoken`).
     let alert_events = link.inbox::<AlertEvent>()?;
-    let replies = link.inbox::<CommandReply>()?;
+    let frames = link.frame_inbox_unwoken()?;
+    let detections = link.inbox_unwoken::<Detection>()?;
+    let waypoints = link.inbox_unwoken::<Waypoint>()?;
+    let statuses = link.inbox_unwoken::<MissionStatus>()?;
+    let changes = link.inbox_unwoken::<MapChange>()?;
+    let replies = link.inbox_unwoken::<CommandReply>()?;
     let snapshots = link.snapshot_inbox()?;
     let commands_out = link.outbox::<Command>()?;
 
