@@ -23,10 +23,22 @@ fn free_port() -> u16 {
 fn vehicle_and_ground_station_meet_through_a_router() {
     let port = free_port();
     let router_endpoint = format!("tcp/127.0.0.1:{port}");
-    let _router =
-        open_session("router", &[router_endpoint.clone()], &[], None, None).expect("router");
-    let vehicle =
-        open_session("client", &[], &[router_endpoint.clone()], None, None).expect("vehicle");
+    let _router = open_session(
+        "router",
+        std::slice::from_ref(&router_endpoint),
+        &[],
+        None,
+        None,
+    )
+    .expect("router");
+    let vehicle = open_session(
+        "client",
+        &[],
+        std::slice::from_ref(&router_endpoint),
+        None,
+        None,
+    )
+    .expect("vehicle");
     let (tx, rx) = mpsc::channel::<Vec<u8>>();
     let _commands = vehicle
         .declare_subscriber(key("sar", "uav9", Topic::Command))
