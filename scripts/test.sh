@@ -6,5 +6,7 @@ cd "$(dirname "${BASH_SOURCE[0]}")/.."
 . scripts/setup.sh
 cargo fmt --all --check
 cargo clippy --workspace --all-targets --quiet -- -D warnings
-cargo build --workspace --bins --quiet
+# Bins and tests in one build: the same features as `cargo test` (dev-dependencies included),
+# so the test run below reuses every artifact instead of building the dependencies again.
+cargo build --workspace --bins --tests --quiet
 cargo test --workspace "$@"

@@ -81,8 +81,14 @@ fn setup() -> Setup {
         )),
         GroundEvent::CatchUp(catch_up(V2, g2.clone(), &v2_map(), 3, &["camera"])),
     ];
+    // As the vehicle sends them: a photo's pose, then the status after its look, which is
+    // what the ground's path follows.
     for (i, cell) in V1_PATH.iter().enumerate() {
-        events.push(GroundEvent::Pose(pose(V1, &g1, i as u64 + 1, *cell)));
+        let look = i as u64 + 1;
+        events.push(GroundEvent::Pose(pose(V1, &g1, look, *cell)));
+        let mut after = status(V1, look, 10.0 * look as f64, 1_000.0, 0.1);
+        after.cell = *cell;
+        events.push(GroundEvent::Status(after));
     }
     events.extend([
         GroundEvent::Waypoint(waypoint(V1, &g1, 5, V1_NEXT)),
