@@ -62,7 +62,8 @@ fn flown(origin: Option<(f64, f64)>) -> VehicleState {
             grid: grid(origin),
             map_version: 1,
             map_f32_base64: base64::engine::general_purpose::STANDARD.encode(map),
-            path: vec![],
+            // The path of the looks so far, as a vehicle's catch-up carries it.
+            path: vec![0, 1, 5, 6],
             status: None,
             pose: None,
             next: None,

@@ -36,7 +36,8 @@ fn catch_up(map: &[f32], version: u64) -> GroundEvent {
         },
         map_version: version,
         map_f32_base64: b64(&bytes),
-        path: vec![],
+        // The path of the looks so far, as a vehicle's catch-up carries it.
+        path: vec![0, 1],
         status: None,
         pose: None,
         next: None,
