@@ -90,6 +90,25 @@ pub struct PlannerRates {
     pub threshold: Option<f64>,
 }
 
+/// Temperature scaling of the logits (Guo et al. 2017): the probabilities are
+/// softmax(logits / T), with T fitted on validation so that a score means what it says.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Calibration {
+    /// The temperature T (> 0; 1 leaves the network's softmax as it is).
+    pub temperature: f64,
+}
+
+/// One point of the validation ROC: the error rates the planner would see at a threshold.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RocPoint {
+    /// Threshold on the (calibrated) sum of the target classes' probabilities.
+    pub threshold: f64,
+    /// Share of target images scored below the threshold (missed).
+    pub e_d: f64,
+    /// Share of spare images scored at or above it (false alarms).
+    pub e_f: f64,
+}
+
 /// The operating threshold when the card has no `planner.threshold`: a target-probability sum
 /// of 0.5, i.e. the targets together more probable than `spare`.
 pub const DEFAULT_THRESHOLD: f64 = 0.5;
@@ -115,6 +134,12 @@ pub struct ModelCard {
     /// Seed statistics as written by the training script (kept for reports).
     #[serde(default)]
     pub seeds: serde_json::Value,
+    /// Temperature scaling of the scores; absent means T = 1.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<Calibration>,
+    /// Validation e_d and e_f per threshold, in increasing threshold; empty when not measured.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub roc: Vec<RocPoint>,
 }
 
 impl ModelCard {
@@ -158,6 +183,11 @@ impl ModelCard {
     /// [`DEFAULT_THRESHOLD`]).
     pub fn threshold(&self) -> f32 {
         self.planner.threshold.unwrap_or(DEFAULT_THRESHOLD) as f32
+    }
+
+    /// The temperature T the logits are divided by before the softmax (1 without calibration).
+    pub fn temperature(&self) -> f32 {
+        self.calibration.map_or(1.0, |c| c.temperature as f32)
     }
 
     fn check(&self) -> Result<(), String> {
@@ -236,6 +266,35 @@ impl ModelCard {
                 ));
             }
         }
+        if let Some(c) = self.calibration {
+            if !(c.temperature.is_finite() && c.temperature > 0.0) {
+                return Err(format!(
+                    "calibration.temperature = {} must be a positive number",
+                    c.temperature
+                ));
+            }
+        }
+        for (i, p) in self.roc.iter().enumerate() {
+            if !(p.threshold > 0.0 && p.threshold <= 1.0) {
+                return Err(format!(
+                    "roc[{i}].threshold = {} must lie in (0, 1]",
+                    p.threshold
+                ));
+            }
+            for (k, v) in [("e_d", p.e_d), ("e_f", p.e_f)] {
+                if !(0.0..=1.0).contains(&v) {
+                    return Err(format!("roc[{i}].{k} = {v} is not a probability"));
+                }
+            }
+            if i > 0 && p.threshold <= self.roc[i - 1].threshold {
+                return Err(format!(
+                    "roc[{i}].threshold = {} does not increase (roc[{}] has {})",
+                    p.threshold,
+                    i - 1,
+                    self.roc[i - 1].threshold
+                ));
+            }
+        }
         Ok(())
     }
 }
@@ -269,6 +328,26 @@ pub(crate) mod tests {
         assert_eq!(c.threshold(), 0.5);
         let s = sample_json().replace(r#""e_f": 0.05"#, r#""e_f": 0.05, "threshold": 0.7"#);
         assert_eq!(parse(&s).expect("valid").threshold(), 0.7);
+    }
+
+    fn with_extra(field: &str) -> String {
+        sample_json().replacen('{', &format!("{{ {field},"), 1)
+    }
+
+    #[test]
+    fn reads_calibration_and_roc() {
+        let c = parse(&sample_json()).expect("valid");
+        assert_eq!(c.temperature(), 1.0);
+        assert!(c.roc.is_empty());
+        let s = with_extra(
+            r#""calibration": {"temperature": 1.5, "method": "x"},
+               "roc": [{"threshold": 0.3, "e_d": 0.05, "e_f": 0.2},
+                       {"threshold": 0.6, "e_d": 0.1, "e_f": 0.04}]"#,
+        );
+        let c = parse(&s).expect("valid");
+        assert_eq!(c.temperature(), 1.5);
+        assert_eq!(c.roc.len(), 2);
+        assert_eq!(c.roc[1].e_f, 0.04);
     }
 
     #[test]
@@ -321,6 +400,21 @@ pub(crate) mod tests {
             (
                 sample_json().replace(r#""e_f": 0.05"#, r#""e_f": 0.05, "threshold": 1.2"#),
                 "planner.threshold",
+            ),
+            (
+                with_extra(r#""calibration": {"temperature": 0}"#),
+                "calibration.temperature",
+            ),
+            (
+                with_extra(r#""roc": [{"threshold": 0.5, "e_d": 0.1, "e_f": 1.1}]"#),
+                "roc[0].e_f",
+            ),
+            (
+                with_extra(
+                    r#""roc": [{"threshold": 0.5, "e_d": 0.1, "e_f": 0.1},
+                               {"threshold": 0.4, "e_d": 0.1, "e_f": 0.1}]"#,
+                ),
+                "roc[1].threshold = 0.4 does not increase",
             ),
         ];
         for (s, want) in cases {

@@ -471,7 +471,8 @@ impl Detector {
     }
 }
 
-/// Runs `session` on an NCHW batch and returns the softmax probabilities of each image.
+/// Runs `session` on an NCHW batch and returns the calibrated softmax probabilities of each
+/// image.
 fn run_network(
     session: &mut Session,
     card: &ModelCard,
@@ -502,7 +503,9 @@ fn run_network(
             ),
         });
     }
-    let flat: Vec<f32> = logits.iter().copied().collect();
+    // Temperature scaling (the card's calibration): softmax(logits / T).
+    let inverse_t = 1.0 / card.temperature();
+    let flat: Vec<f32> = logits.iter().map(|z| z * inverse_t).collect();
     Ok(flat.chunks_exact(classes).map(softmax).collect())
 }
 

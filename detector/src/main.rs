@@ -139,6 +139,11 @@ struct EvalReport<'a> {
     confusion_matrix: &'a ConfusionMatrix,
     e_d: f64,
     e_f: f64,
+    /// The card's operating threshold on the calibrated target probability.
+    threshold: f32,
+    /// What the planner sees at that threshold: targets scored below it, spares at or above.
+    e_d_at_threshold: f64,
+    e_f_at_threshold: f64,
     seconds: f64,
 }
 
@@ -170,6 +175,11 @@ fn eval(
         std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;
     }
     let mut cm = ConfusionMatrix::new(&classes);
+    let threshold = det.card().threshold();
+    let (targets, spare) = (det.card().target_indices(), det.card().spare_index());
+    // Looks of a target / of nothing, and those the threshold gets wrong.
+    let (mut target_looks, mut missed, mut empty_looks, mut false_alarms) =
+        (0u64, 0u64, 0u64, 0u64);
     let t0 = Instant::now();
     let params = match snow {
         Some(SnowKind::Thermal) => SnowParams::thermal(),
@@ -210,10 +220,19 @@ fn eval(
             .classify(&frame)
             .with_context(|| format!("classifying {}", s.path.display()))?;
         cm.add(s.class_index, c.class_index);
+        let reported = det.target_score(&c.probabilities) >= threshold;
+        if targets.contains(&s.class_index) {
+            target_looks += 1;
+            missed += u64::from(!reported);
+        } else if s.class_index == spare {
+            empty_looks += 1;
+            false_alarms += u64::from(reported);
+        }
     }
     let secs = t0.elapsed().as_secs_f64();
-    let card = det.card();
-    let (targets, spare) = (card.target_indices(), card.spare_index());
+    let rate = |n: u64, of: u64| if of == 0 { 0.0 } else { n as f64 / of as f64 };
+    let (e_d_at_threshold, e_f_at_threshold) =
+        (rate(missed, target_looks), rate(false_alarms, empty_looks));
     println!(
         "model {} on {}{} ({} images, {:.1} s)\n",
         model.display(),
@@ -231,6 +250,9 @@ fn eval(
     println!(
         "\nplanner: e_d = {e_d:.3} (target missed), e_f = {e_f:.3} (spare reported as target)"
     );
+    println!(
+        "at the card's threshold {threshold} on the target probability: e_d = {e_d_at_threshold:.3}, e_f = {e_f_at_threshold:.3}"
+    );
     if let Some(j) = json {
         let rep = EvalReport {
             model: model.display().to_string(),
@@ -243,6 +265,9 @@ fn eval(
             confusion_matrix: &cm,
             e_d,
             e_f,
+            threshold,
+            e_d_at_threshold,
+            e_f_at_threshold,
             seconds: secs,
         };
         std::fs::write(j, serde_json::to_string_pretty(&rep)? + "\n")

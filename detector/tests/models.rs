@@ -157,6 +157,50 @@ fn wrong_input_name_is_refused() {
     let _ = std::fs::remove_file(card);
 }
 
+/// The card's temperature T divides the logits: at T = 2 the probabilities are
+/// softmax(ln p / 2) of the uncalibrated p (ln p is the logits up to a constant).
+#[test]
+fn the_cards_temperature_scales_the_logits() {
+    let file = repo().join("data-sample/fire/smoke");
+    let image = std::fs::read_dir(&file)
+        .expect("list")
+        .map(|e| e.expect("entry").path())
+        .min()
+        .expect("a sample image");
+    let img = OwnedImage::open(&image).expect("decode");
+    let frame = img.frame().expect("frame");
+    let plain = card_with("fire", |v| {
+        v.as_object_mut().map(|o| o.remove("calibration"));
+    });
+    let hot = card_with("fire", |v| {
+        v["calibration"] = serde_json::json!({"temperature": 2.0});
+    });
+    let p = load_with_card("fire", &plain)
+        .expect("load")
+        .classify(&frame)
+        .expect("classify")
+        .probabilities;
+    let q = load_with_card("fire", &hot)
+        .expect("load")
+        .classify(&frame)
+        .expect("classify")
+        .probabilities;
+    let halved: Vec<f32> = p.iter().map(|x| x.ln() / 2.0).collect();
+    let want = detector::softmax(&halved);
+    for (a, b) in q.iter().zip(&want) {
+        assert!(
+            (a - b).abs() < 1e-4,
+            "T = 2 gave {q:?}, want {want:?} (T = 1: {p:?})"
+        );
+    }
+    assert!(
+        p.iter().zip(&q).any(|(a, b)| (a - b).abs() > 1e-3),
+        "the temperature changed nothing: {p:?}"
+    );
+    let _ = std::fs::remove_file(plain);
+    let _ = std::fs::remove_file(hot);
+}
+
 #[test]
 fn missing_model_file_is_reported() {
     let card = model("fire").with_extension("json");

@@ -1,9 +1,11 @@
 //! `planner` command: the paper's simulation study (`planner bench`).
 
+mod operating_point;
 mod plot;
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
+use detector::ModelCard;
 use indicatif::{ProgressBar, ProgressStyle};
 use planner::planners::PlannerKind;
 use planner::sim::MissionOutcome;
@@ -27,6 +29,41 @@ struct Cli {
 enum Command {
     /// Monte Carlo study: mean time to find and energy per planner, beside the paper's tables.
     Bench(BenchArgs),
+    /// The detector's threshold chosen by the search: the study flown at every point of a model
+    /// card's validation ROC; the shortest mean time to find wins.
+    OperatingPoint(OperatingPointArgs),
+}
+
+#[derive(Parser)]
+struct OperatingPointArgs {
+    /// The model card (`models/<name>.json`) whose `roc` is swept.
+    #[arg(long)]
+    card: PathBuf,
+    /// Scenario the missions are drawn from: paper-gmm, paper-gu.
+    #[arg(long, default_value = "paper-gmm")]
+    scenario: String,
+    /// Ground-check delay per false alarm Δ_f, seconds (default: the scenario's, 60 s, as the
+    /// shipped missions).
+    #[arg(long)]
+    delta_f: Option<f64>,
+    /// Planner flown: naive, zigzag, lin-goodrich, windowing, gain-rate.
+    #[arg(long, default_value = "gain-rate")]
+    planner: String,
+    /// Window W of the windowing planner.
+    #[arg(long, default_value_t = 3)]
+    window: usize,
+    /// Missions per threshold (the same missions at every threshold).
+    #[arg(long, default_value_t = 500)]
+    missions: usize,
+    /// Seed of the study.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Write the curve (mean time to find against threshold) as a PNG to this file.
+    #[arg(long)]
+    plot: Option<PathBuf>,
+    /// Write the chosen threshold and its e_d / e_f into the card (`planner` section).
+    #[arg(long)]
+    write: bool,
 }
 
 #[derive(Parser)]
@@ -53,8 +90,19 @@ struct BenchArgs {
     /// Write PNG figures into this folder.
     #[arg(long)]
     plot: Option<PathBuf>,
+    /// The detector's missed-detection rate e_d, for the sensor and the planners' belief alike
+    /// (default: the scenario's, 0.1).
+    #[arg(long, conflicts_with = "card")]
+    e_d: Option<f64>,
+    /// The detector's false-alarm rate e_f, for the sensor and the planners' belief alike
+    /// (default: the scenario's, 0.01).
+    #[arg(long, conflicts_with = "card")]
+    e_f: Option<f64>,
+    /// Take e_d and e_f from a model card's `planner` section (its operating point).
+    #[arg(long)]
+    card: Option<PathBuf>,
     /// Robustness: the detector's true missed-detection rate, while the planners keep the
-    /// scenario's e_d (0.1).
+    /// scenario's (or the given) e_d.
     #[arg(long)]
     true_e_d: Option<f64>,
     /// Robustness: draw the target from the map's mixture with each mean moved by this many
@@ -76,6 +124,7 @@ fn main() -> Result<()> {
     let cli = Cli::parse();
     match cli.command {
         Command::Bench(args) => bench(args),
+        Command::OperatingPoint(args) => choose_operating_point(args),
     }
 }
 
@@ -123,7 +172,33 @@ fn bench(args: BenchArgs) -> Result<()> {
         .iter()
         .map(|n| Scenario::by_name(n))
         .collect::<Result<Vec<_>, _>>()?;
+    // The detector's rates: a card's operating point, or --e-d / --e-f.
+    let (rates, rates_label) = match &args.card {
+        Some(path) => {
+            let card = ModelCard::load(path)?;
+            let label = format!("+card-{}", card.name);
+            ((Some(card.planner.e_d), Some(card.planner.e_f)), label)
+        }
+        None => {
+            let mut label = String::new();
+            if let Some(e_d) = args.e_d {
+                label += &format!("+ed{e_d}");
+            }
+            if let Some(e_f) = args.e_f {
+                label += &format!("+ef{e_f}");
+            }
+            ((args.e_d, args.e_f), label)
+        }
+    };
     for s in &mut scenarios {
+        if let Some(e_d) = rates.0 {
+            s.sensor.e_d = e_d;
+            s.planner_sensor.e_d = e_d;
+        }
+        if let Some(e_f) = rates.1 {
+            s.sensor.e_f = e_f;
+            s.planner_sensor.e_f = e_f;
+        }
         if let Some(e_d) = args.true_e_d {
             s.sensor.e_d = e_d;
         }
@@ -136,7 +211,7 @@ fn bench(args: BenchArgs) -> Result<()> {
         s.target_shift_sigmas = args.prior_shift;
         s.prior_file = args.prior_file.clone();
         // A changed scenario is named for what changed and no longer compares to the paper.
-        let mut suffix = String::new();
+        let mut suffix = rates_label.clone();
         if let Some(e_d) = args.true_e_d {
             suffix += &format!("+true-ed{e_d}");
         }
@@ -242,6 +317,126 @@ fn bench(args: BenchArgs) -> Result<()> {
             .and_then(|()| file.write_all(serde_json::to_string_pretty(&doc)?.as_bytes()))
             .with_context(|| format!("writing {}", path.display()))?;
         eprintln!("wrote {}", path.display());
+    }
+    Ok(())
+}
+
+/// `planner operating-point`: the study at every threshold of the card's ROC, the curve, and
+/// (with `--write`) the winner written into the card.
+fn choose_operating_point(args: OperatingPointArgs) -> Result<()> {
+    if args.missions == 0 {
+        bail!("--missions must be at least 1");
+    }
+    let card = ModelCard::load(&args.card)?;
+    if card.roc.is_empty() {
+        bail!(
+            "model card {} has no `roc` (thresholds with their validation e_d and e_f); \
+             training/finetune.py writes one",
+            args.card.display()
+        );
+    }
+    let mut scenario = Scenario::by_name(&args.scenario)?;
+    if let Some(delta_f) = args.delta_f {
+        if !(delta_f.is_finite() && delta_f >= 0.0) {
+            bail!("--delta-f must be a non-negative number of seconds, got {delta_f}");
+        }
+        scenario.false_alarm_delay_s = delta_f;
+    }
+    let planner = select_planners(std::slice::from_ref(&args.planner), args.window)?.remove(0);
+    planner
+        .validate(&scenario.grid()?)
+        .with_context(|| format!("planner {} on {}", planner.name(), scenario.name))?;
+    if let Some(plot) = &args.plot {
+        std::fs::write(plot, b"")
+            .with_context(|| format!("cannot write the curve to {}", plot.display()))?;
+    }
+    let bar = progress(args.missions * card.roc.len(), &card.name);
+    let started = Instant::now();
+    let curve = operating_point::sweep(
+        &scenario,
+        &card.roc,
+        &planner,
+        args.missions,
+        args.seed,
+        &|| bar.inc(1),
+    )?;
+    bar.finish_and_clear();
+    println!(
+        "== {}: {} thresholds x {} missions of {} ({}, Δ_f {} s), {:.1} s",
+        card.name,
+        curve.len(),
+        args.missions,
+        scenario.name,
+        planner.name(),
+        scenario.false_alarm_delay_s,
+        started.elapsed().as_secs_f64()
+    );
+    println!(
+        "   {:>9} {:>7} {:>7} {:>10} {:>9} {:>7} {:>13}",
+        "threshold", "e_d", "e_f", "censored s", "mean s", "found", "false alarms"
+    );
+    for p in &curve {
+        match &p.summary {
+            Some(s) => println!(
+                "   {:>9.3} {:>7.3} {:>7.3} {:>10.0} {:>9.0} {:>6.1}% {:>13.1}",
+                p.threshold,
+                p.e_d,
+                p.e_f,
+                s.censored_mean_time_s,
+                s.mean_time_s,
+                100.0 * s.found_rate,
+                s.mean_false_alarms
+            ),
+            None => println!(
+                "   {:>9.3} {:>7.3} {:>7.3}  not flown: {}",
+                p.threshold,
+                p.e_d,
+                p.e_f,
+                p.refused.as_deref().unwrap_or("")
+            ),
+        }
+    }
+    let chosen = operating_point::best(&curve)
+        .context("no threshold of the ROC gives a sensor that can be flown")?;
+    println!(
+        "   chosen: threshold {} (e_d {:.3}, e_f {:.3}), censored mean time to find {:.0} s",
+        chosen.threshold,
+        chosen.e_d,
+        chosen.e_f,
+        chosen.censored_mean_time_s().unwrap_or(f64::NAN)
+    );
+    if let Some(path) = &args.plot {
+        plot::operating_curve(
+            path,
+            &format!(
+                "{}: mean time to find against threshold (Δ_f {} s)",
+                card.name, scenario.false_alarm_delay_s
+            ),
+            &curve
+                .iter()
+                .filter_map(|p| p.censored_mean_time_s().map(|t| (p.threshold, t)))
+                .collect::<Vec<_>>(),
+            chosen.threshold,
+        )?;
+        eprintln!("wrote {}", path.display());
+    }
+    if args.write {
+        let text = std::fs::read_to_string(&args.card)
+            .with_context(|| format!("reading {}", args.card.display()))?;
+        let mut doc: Value = serde_json::from_str(&text)
+            .with_context(|| format!("parsing {}", args.card.display()))?;
+        let provenance = operating_point::Provenance {
+            scenario: scenario.name.clone(),
+            false_alarm_delay_s: scenario.false_alarm_delay_s,
+            planner: planner.name(),
+            missions: args.missions,
+            seed: args.seed,
+        };
+        operating_point::write_into_card(&mut doc, chosen, &curve, &provenance)
+            .map_err(|reason| anyhow::anyhow!("{}: {reason}", args.card.display()))?;
+        std::fs::write(&args.card, serde_json::to_string_pretty(&doc)? + "\n")
+            .with_context(|| format!("writing {}", args.card.display()))?;
+        eprintln!("wrote the operating point into {}", args.card.display());
     }
     Ok(())
 }

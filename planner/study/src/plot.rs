@@ -1,5 +1,6 @@
 //! PNG figures of the study: share of missions finished against time, one mission's path
-//! over its prior (as the paper's Naive-algorithm figure), and the W/M sweep.
+//! over its prior (as the paper's Naive-algorithm figure), the W/M sweep, and the detector's
+//! operating curve.
 
 use planner::grid::{CellId, Grid};
 use planner::sim::MissionOutcome;
@@ -201,6 +202,57 @@ pub fn sweep(path: &Path, lines: &[(usize, Vec<(usize, f64)>)]) -> Result<(), Pl
             .draw_series(pts.into_iter().map(|p| Circle::new(p, 4, colour.filled())))
             .map_err(&err)?;
     }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()
+        .map_err(&err)?;
+    root.present().map_err(&err)?;
+    Ok(())
+}
+
+/// Mean time to find against the detector's threshold (`planner operating-point`), the chosen
+/// threshold marked.
+pub fn operating_curve(
+    path: &Path,
+    title: &str,
+    points: &[(f64, f64)],
+    chosen: f64,
+) -> Result<(), PlotError> {
+    let err = plot_err(path);
+    let t_max = points.iter().map(|&(_, t)| t).fold(1.0_f64, f64::max);
+    let root = BitMapBackend::new(path, (900, 600)).into_drawing_area();
+    root.fill(&WHITE).map_err(&err)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 22))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(70)
+        .build_cartesian_2d(0.0..1.0, 0.0..t_max * 1.1)
+        .map_err(&err)?;
+    chart
+        .configure_mesh()
+        .x_desc("threshold on the calibrated target probability")
+        .y_desc("mean time to find (s, censored)")
+        .draw()
+        .map_err(&err)?;
+    let colour = PALETTE[0];
+    chart
+        .draw_series(LineSeries::new(points.to_vec(), colour.stroke_width(2)))
+        .map_err(&err)?;
+    chart
+        .draw_series(points.iter().map(|&p| Circle::new(p, 4, colour.filled())))
+        .map_err(&err)?;
+    let marker = PALETTE[3];
+    chart
+        .draw_series(std::iter::once(PathElement::new(
+            vec![(chosen, 0.0), (chosen, t_max * 1.1)],
+            marker.stroke_width(2),
+        )))
+        .map_err(&err)?
+        .label(format!("chosen: {chosen}"))
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], marker.stroke_width(2)));
     chart
         .configure_series_labels()
         .background_style(WHITE.mix(0.8))
