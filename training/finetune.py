@@ -8,12 +8,8 @@ classifier head (1280 -> classes) is new. Thermal models take one gray channel: 
 tile replicated to three channels (the input scaling is the same on every channel).
 
 Data, caching, metrics and the card format are train.py's (the paper's ResNet stays the
-reference model); this script adds, per model card:
-  * `calibration`: a temperature T fitted on the validation logits (temperature scaling,
-    Guo et al. 2017), with negative log-likelihood and expected calibration error before and
-    after, and a reliability figure in training/figures/;
-  * `roc`: for a range of thresholds on the calibrated target probability, the validation e_d
-    and e_f (`planner operating-point` then picks the threshold the search wants).
+reference model). calibrate.py then adds the temperature and the validation ROC to the card,
+and `planner operating-point --write` chooses the threshold.
 
 Usage (from the repository root):
     nice -n 19 training/.venv/bin/python training/finetune.py --model fire_effnet --seeds 0 1 2
@@ -38,9 +34,8 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from train import ATTRIBUTION, LOGS, MODELS, REPO, confusion, load_cached, metrics  # noqa: E402
+from train import ATTRIBUTION, LOGS, MODELS, confusion, load_cached, metrics  # noqa: E402
 
-FIGURES = REPO / "training" / "figures"
 
 # ImageNet weights of EfficientNet-Lite were trained on inputs scaled to [-1, 1] (TF's
 # mean 127 / std 128); they answer ImageNet far more confidently so than on ImageNet mean/std.
@@ -81,8 +76,9 @@ PRESETS = {
 ATTRIBUTION = dict(
     ATTRIBUTION,
     sar_rgb=(
-        "sar_rgb/ tiles of HERIDAL (D. Bozic-Stulic, Z. Marusic, S. Gotovac, 'Deep learning approach in "
-        "aerial imagery for supporting land search and rescue missions', IJCV 127 (2019) 1256-1278; research use)."
+        "sar_rgb/ 340x340 tiles from felixdmv/TFG_Search-Rescue@819e6e710727 (CC BY-NC 4.0), part of HERIDAL "
+        "(D. Bozic-Stulic, Z. Marusic, S. Gotovac, 'Deep learning approach in aerial imagery for supporting land "
+        "search and rescue missions', IJCV 127 (2019) 1256-1278); research / non-commercial use."
     ),
 )
 BACKBONE = (
@@ -201,86 +197,6 @@ def train_one(cfg, xtr, ytr, seed, epochs, bs, log):
     return model.to(memory_format=torch.contiguous_format)
 
 
-# ---------------------------------------------------------------- calibration and ROC
-
-
-def fit_temperature(logits: np.ndarray, y: np.ndarray) -> float:
-    """The temperature T minimising the validation NLL of softmax(logits / T)."""
-    z = torch.from_numpy(logits).double()
-    t = torch.from_numpy(y)
-    log_t = torch.zeros(1, dtype=torch.float64, requires_grad=True)
-    opt = torch.optim.LBFGS([log_t], lr=0.1, max_iter=200, line_search_fn="strong_wolfe")
-
-    def closure():
-        opt.zero_grad()
-        # T is kept in [0.05, 20]: a model that learnt nothing would otherwise drift to T -> inf.
-        loss = F.cross_entropy(z / log_t.clamp(-3.0, 3.0).exp(), t)
-        loss.backward()
-        return loss
-
-    opt.step(closure)
-    return float(log_t.detach().clamp(-3.0, 3.0).exp())
-
-
-def softmax(logits: np.ndarray, temperature: float) -> np.ndarray:
-    z = logits / temperature
-    z = z - z.max(axis=1, keepdims=True)
-    e = np.exp(z)
-    return e / e.sum(axis=1, keepdims=True)
-
-
-def reliability(p: np.ndarray, y: np.ndarray, bins: int = 10) -> dict:
-    """Confidence of the top class against its accuracy in equal-width bins, and the ECE."""
-    conf = p.max(axis=1)
-    hit = p.argmax(axis=1) == y
-    edges = np.linspace(0, 1, bins + 1)
-    rows, ece = [], 0.0
-    for lo, hi in zip(edges[:-1], edges[1:]):
-        m = (conf > lo) & (conf <= hi)
-        if m.sum():
-            rows.append(dict(lo=float(lo), hi=float(hi), count=int(m.sum()), confidence=float(conf[m].mean()), accuracy=float(hit[m].mean())))
-            ece += m.sum() / len(y) * abs(conf[m].mean() - hit[m].mean())
-    return dict(ece=float(ece), bins=rows)
-
-
-def nll(p: np.ndarray, y: np.ndarray) -> float:
-    return float(-np.log(np.clip(p[np.arange(len(y)), y], 1e-12, 1)).mean())
-
-
-def roc(score: np.ndarray, is_target: np.ndarray) -> list[dict]:
-    """e_d (targets scored below t) and e_f (spares scored at or above t) per threshold t."""
-    thresholds = sorted({round(float(t), 3) for t in np.concatenate([np.linspace(0.05, 0.95, 19), [0.01, 0.02, 0.03, 0.97, 0.98, 0.99]])})
-    out = []
-    for t in thresholds:
-        pos = score >= t
-        out.append(dict(threshold=t, e_d=float((~pos[is_target]).mean()), e_f=float(pos[~is_target].mean())))
-    return out
-
-
-def reliability_figure(name: str, before: dict, after: dict, temperature: float) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    FIGURES.mkdir(parents=True, exist_ok=True)
-    fig, ax = plt.subplots(figsize=(4.5, 4.5), dpi=120)
-    ax.plot([0, 1], [0, 1], "k--", lw=1, label="perfect")
-    for rel, lab, mk in [(before, "raw softmax", "o-"), (after, f"temperature {temperature:.2f}", "s-")]:
-        ax.plot([b["confidence"] for b in rel["bins"]], [b["accuracy"] for b in rel["bins"]], mk, label=f"{lab} (ECE {rel['ece']:.3f})")
-    ax.set_xlabel("confidence of the top class")
-    ax.set_ylabel("accuracy")
-    ax.set_title(f"{name}: reliability on validation")
-    ax.set_xlim(0, 1)
-    ax.set_ylim(0, 1)
-    ax.legend(loc="upper left", fontsize=8)
-    fig.tight_layout()
-    path = FIGURES / f"{name}_reliability.png"
-    fig.savefig(path)
-    plt.close(fig)
-    return path
-
-
 # ---------------------------------------------------------------- main
 
 
@@ -320,7 +236,6 @@ def main():
     xva = np.concatenate([v[0] for v in vals.values()])
     yva = np.concatenate([v[1] for v in vals.values()])
     log(f"{name}: train {len(xtr)} val {len(xva)} images, input {c}x{s}x{s}, {args.epochs} epochs")
-    target_idx = [classes.index(t) for t in cfg["targets"]]
 
     log_json = LOGS / f"{name}.json"
     runs = []
@@ -351,7 +266,7 @@ def main():
         best = max(runs, key=lambda r: r["validation"]["accuracy"])
         card_path = Path(args.out) / f"{name}.json"
         if best is run:
-            export(name, cfg, args, run, model, logits, yva, target_idx, summary, len(xtr), {k: len(v[0]) for k, v in vals.items()})
+            export(name, cfg, args, run, model, summary, len(xtr), {k: len(v[0]) for k, v in vals.items()})
         else:
             card = json.loads(card_path.read_text())
             card["seeds"] = summary
@@ -376,7 +291,7 @@ def summarise(runs, classes) -> dict:
     )
 
 
-def export(name, cfg, args, run, model, logits, yva, target_idx, summary, n_train, n_val):
+def export(name, cfg, args, run, model, summary, n_train, n_val):
     import onnx
     import onnxruntime as ort
 
@@ -405,14 +320,6 @@ def export(name, cfg, args, run, model, logits, yva, target_idx, summary, n_trai
     got = ort.InferenceSession(str(path)).run(None, {"input": x.numpy()})[0]
     max_diff = float(np.abs(ref - got).max())
 
-    temperature = fit_temperature(logits, yva)
-    raw, cal = softmax(logits, 1.0), softmax(logits, temperature)
-    rel_raw, rel_cal = reliability(raw, yva), reliability(cal, yva)
-    fig = reliability_figure(name, rel_raw, rel_cal, temperature)
-    score = cal[:, target_idx].sum(axis=1)
-    is_target = np.isin(yva, target_idx)
-    at_half = roc(score, is_target)
-    half = next(p for p in at_half if p["threshold"] == 0.5)
     card = dict(
         name=name,
         description="EfficientNet-Lite0 (ImageNet-pretrained, fine-tuned)",
@@ -461,29 +368,16 @@ def export(name, cfg, args, run, model, logits, yva, target_idx, summary, n_trai
         validation=run["validation"],
         validation_by_dataset=run["validation_by_dataset"],
         seeds=summary,
-        calibration=dict(
-            temperature=temperature,
-            method="temperature scaling on the validation logits (NLL, L-BFGS)",
-            nll_before=nll(raw, yva),
-            nll_after=nll(cal, yva),
-            ece_before=rel_raw["ece"],
-            ece_after=rel_cal["ece"],
-            reliability_before=rel_raw["bins"],
-            reliability_after=rel_cal["bins"],
-            figure=str(fig.relative_to(REPO)),
-        ),
-        roc=at_half,
         planner=dict(
-            e_d=half["e_d"],
-            e_f=half["e_f"],
-            threshold=0.5,
-            definition="e_d = share of target images whose calibrated target probability is below the "
-            "threshold; e_f = share of spare images at or above it; on validation",
+            e_d=run["validation"]["e_d"],
+            e_f=run["validation"]["e_f"],
+            definition="from the validation confusion matrix (argmax); training/calibrate.py replaces them "
+            "with the calibrated ROC's rates at the threshold",
         ),
         onnx=dict(ir_version=m.ir_version, opset=m.opset_import[0].version, max_abs_diff_vs_pytorch=max_diff),
     )
     (out / f"{name}.json").write_text(json.dumps(card, indent=2) + "\n")
-    print(f"exported {path} ({path.stat().st_size / 1e6:.2f} MB), IR {m.ir_version}, max diff {max_diff:.2e}, T {temperature:.3f}")
+    print(f"exported {path} ({path.stat().st_size / 1e6:.2f} MB), IR {m.ir_version}, max diff {max_diff:.2e}")
 
 
 if __name__ == "__main__":

@@ -7,5 +7,5 @@ cd "$(dirname "$0")/.."
 py=training/.venv/bin/python
 mkdir -p training/logs
 nice -n 19 $py training/finetune.py --model fire_effnet --seeds 0 1 2 --epochs 5
-nice -n 19 $py training/finetune.py --model sar_effnet --seeds 0 1 --epochs 8
-nice -n 19 $py training/finetune.py --model sar_rgb_effnet --seeds 0 1 2 --epochs 8
+nice -n 19 $py training/finetune.py --model sar_effnet --seeds 0 1 --epochs 5
+nice -n 19 $py training/finetune.py --model sar_rgb_effnet --seeds 0 1 --epochs 6

@@ -52,6 +52,13 @@ fn sar_model_classifies_the_sample_well_above_chance() {
 }
 
 #[test]
+fn pretrained_backbones_classify_the_sample_well_above_chance() {
+    let cm = eval_sample("fire_effnet", "fire");
+    assert_eq!(cm.total(), 60);
+    assert!(cm.accuracy() >= 0.7, "fire_effnet accuracy {}", cm.accuracy());
+}
+
+#[test]
 fn baselines_load_and_beat_chance() {
     let cm = eval_sample("fire_cnn", "fire");
     assert!(cm.accuracy() >= 0.5, "fire_cnn accuracy {}", cm.accuracy());
@@ -63,7 +70,7 @@ fn baselines_load_and_beat_chance() {
 /// onnxruntime) that `training/reference.py` wrote into each card.
 #[test]
 fn rust_pipeline_matches_the_python_reference_outputs() {
-    for name in ["fire", "sar", "fire_cnn", "sar_cnn"] {
+    for name in ["fire", "sar", "fire_cnn", "sar_cnn", "fire_effnet"] {
         let card_text =
             std::fs::read_to_string(model(name).with_extension("json")).expect("read card");
         let card: serde_json::Value = serde_json::from_str(&card_text).expect("card JSON");

@@ -350,8 +350,40 @@ fn choose_operating_point(args: OperatingPointArgs) -> Result<()> {
         std::fs::write(plot, b"")
             .with_context(|| format!("cannot write the curve to {}", plot.display()))?;
     }
+    println!(
+        "== {}: {} thresholds x {} missions of {} ({}, Δ_f {} s)",
+        card.name,
+        card.roc.len(),
+        args.missions,
+        scenario.name,
+        planner.name(),
+        scenario.false_alarm_delay_s,
+    );
+    println!(
+        "   {:>9} {:>7} {:>7} {:>10} {:>9} {:>7} {:>13}",
+        "threshold", "e_d", "e_f", "censored s", "mean s", "found", "false alarms"
+    );
     let bar = progress(args.missions * card.roc.len(), &card.name);
     let started = Instant::now();
+    let print_row = |p: &operating_point::CurvePoint| match &p.summary {
+        Some(s) => println!(
+            "   {:>9.3} {:>7.3} {:>7.3} {:>10.0} {:>9.0} {:>6.1}% {:>13.1}",
+            p.threshold,
+            p.e_d,
+            p.e_f,
+            s.censored_mean_time_s,
+            s.mean_time_s,
+            100.0 * s.found_rate,
+            s.mean_false_alarms
+        ),
+        None => println!(
+            "   {:>9.3} {:>7.3} {:>7.3}  not flown: {}",
+            p.threshold,
+            p.e_d,
+            p.e_f,
+            p.refused.as_deref().unwrap_or("")
+        ),
+    };
     let curve = operating_point::sweep(
         &scenario,
         &card.roc,
@@ -359,43 +391,10 @@ fn choose_operating_point(args: OperatingPointArgs) -> Result<()> {
         args.missions,
         args.seed,
         &|| bar.inc(1),
+        &mut |p| bar.suspend(|| print_row(p)),
     )?;
     bar.finish_and_clear();
-    println!(
-        "== {}: {} thresholds x {} missions of {} ({}, Δ_f {} s), {:.1} s",
-        card.name,
-        curve.len(),
-        args.missions,
-        scenario.name,
-        planner.name(),
-        scenario.false_alarm_delay_s,
-        started.elapsed().as_secs_f64()
-    );
-    println!(
-        "   {:>9} {:>7} {:>7} {:>10} {:>9} {:>7} {:>13}",
-        "threshold", "e_d", "e_f", "censored s", "mean s", "found", "false alarms"
-    );
-    for p in &curve {
-        match &p.summary {
-            Some(s) => println!(
-                "   {:>9.3} {:>7.3} {:>7.3} {:>10.0} {:>9.0} {:>6.1}% {:>13.1}",
-                p.threshold,
-                p.e_d,
-                p.e_f,
-                s.censored_mean_time_s,
-                s.mean_time_s,
-                100.0 * s.found_rate,
-                s.mean_false_alarms
-            ),
-            None => println!(
-                "   {:>9.3} {:>7.3} {:>7.3}  not flown: {}",
-                p.threshold,
-                p.e_d,
-                p.e_f,
-                p.refused.as_deref().unwrap_or("")
-            ),
-        }
-    }
+    println!("   ({:.1} s)", started.elapsed().as_secs_f64());
     let chosen = operating_point::best(&curve)
         .context("no threshold of the ROC gives a sensor that can be flown")?;
     println!(

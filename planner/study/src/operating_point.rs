@@ -36,7 +36,8 @@ impl CurvePoint {
 
 /// Flies `missions` missions of `base` with `planner` at every point of `roc` (the same seed,
 /// so the same targets and priors at every point: the comparison is paired). Both the true
-/// sensor and the planner's belief take the point's rates. `on_mission` ticks once per mission.
+/// sensor and the planner's belief take the point's rates. `on_mission` ticks once per mission,
+/// `on_point` once per finished threshold (a long sweep shows its rows as they come).
 pub fn sweep(
     base: &Scenario,
     roc: &[RocPoint],
@@ -44,6 +45,7 @@ pub fn sweep(
     missions: usize,
     seed: u64,
     on_mission: &(dyn Fn() + Sync),
+    on_point: &mut dyn FnMut(&CurvePoint),
 ) -> Result<Vec<CurvePoint>, StudyError> {
     let mut points = Vec::with_capacity(roc.len());
     for p in roc {
@@ -77,6 +79,7 @@ pub fn sweep(
                 ));
             }
         }
+        on_point(&point);
         points.push(point);
     }
     Ok(points)
@@ -182,7 +185,18 @@ mod tests {
     #[test]
     fn the_balanced_point_wins_and_a_useless_sensor_is_refused() {
         let base = Scenario::by_name("paper-gmm").expect("scenario");
-        let curve = sweep(&base, &roc(), &PlannerKind::gain_rate(), 12, 3, &|| {}).expect("study");
+        let mut seen = 0;
+        let curve = sweep(
+            &base,
+            &roc(),
+            &PlannerKind::gain_rate(),
+            12,
+            3,
+            &|| {},
+            &mut |_| seen += 1,
+        )
+        .expect("study");
+        assert_eq!(seen, 4);
         assert_eq!(curve.len(), 4);
         assert!(curve[3].summary.is_none());
         assert!(curve[3].refused.as_deref().unwrap_or("").contains("e_d"));
@@ -227,6 +241,7 @@ mod tests {
             2,
             1,
             &|| {},
+            &mut |_| {},
         )
         .expect("study");
         let provenance = Provenance {
