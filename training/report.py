@@ -36,32 +36,52 @@ def per_class_table(ev):
     return "\n".join(rows)
 
 
+MODELS = ["fire", "fire_cnn", "fire_effnet", "sar", "sar_cnn", "sar_effnet", "sar_rgb_effnet"]
+
+
+def f1s(card):
+    """Per-class F1 of the shipped seed, and mean ± std over seeds when the card has them."""
+    per = card["validation"]["per_class"]
+    s = card["seeds"]
+    if "f1_mean" in s and len(s["seeds"]) > 1:
+        return ", ".join(f"{c} {per[c]['f1']:.2f} ({s['f1_mean'][c]:.2f} ± {s['f1_std'][c]:.2f})" for c in per)
+    return ", ".join(f"{c} {per[c]['f1']:.2f}" for c in per)
+
+
 def main():
     out = []
-    out.append("| model | data (val) | seeds: val accuracy mean ± std | shipped seed: accuracy | with snow (white) | with snow (thermal) | e_d | e_f | paper |")
-    out.append("|---|---|---|---|---|---|---|---|---|")
+    out.append(
+        "| model | data (val) | seeds: val accuracy mean ± std | shipped seed: accuracy | F1 per class: shipped (seeds) "
+        "| with snow (white) | with snow (thermal) | threshold | e_d | e_f | T; ECE before → after | paper |"
+    )
+    out.append("|---|---|---|---|---|---|---|---|---|---|---|---|")
     paper = {
         "fire": "F1 0.96 each class (test); val acc. 93.8 % mean of 30 seeds",
-        "fire_cnn": "—",
+        "fire_effnet": "F1 0.96 each class (test)",
         "sar": "accuracy 0.943, 0.897 with snow",
+        "sar_effnet": "accuracy 0.943 (RGB), 0.897 with snow",
+        "sar_rgb_effnet": "accuracy 0.943, 0.897 with snow",
         "sar_cnn": "accuracy 0.731, 0.582 with snow",
     }
-    for name in ["fire", "fire_cnn", "sar", "sar_cnn"]:
+    for name in MODELS:
         card = load(REPO / "models" / f"{name}.json")
         if card is None:
-            out.append(f"| {name} | not trained | | | | | | | {paper[name]} |")
             continue
         ev = load(RES / f"{name}_val.json")
         sw = load(RES / f"{name}_val_snow.json")
         st = load(RES / f"{name}_val_snow_thermal.json")
-        f = lambda e: f"{e['accuracy']:.3f}" if e else "—"
-        data = "fire/val + fire_aerial/val (247)" if name.startswith("fire") else "sar/val (569)"
+        f = lambda e: f"{e['accuracy']:.3f}" if e else "—"  # noqa: E731
+        val = card["data"]["val_images"]
+        data = " + ".join(f"{k}/val" for k in val) + f" ({sum(val.values()) if isinstance(val, dict) else val})"
+        cal = card.get("calibration")
+        cal_s = f"{cal['temperature']:.2f}; {cal['ece_before']:.3f} → {cal['ece_after']:.3f}" if cal else "—"
+        pl = card["planner"]
         out.append(
-            f"| {name} | {data} | {seeds(card)} | {f(ev)} (seed {card['training']['exported_seed']}) | {f(sw)} | {f(st)} | "
-            f"{card['planner']['e_d']:.3f} | {card['planner']['e_f']:.3f} | {paper[name]} |"
+            f"| {name} | {data} | {seeds(card)} | {f(ev)} (seed {card['training']['exported_seed']}) | {f1s(card)} | {f(sw)} | {f(st)} | "
+            f"{pl.get('threshold', 0.5)} | {pl['e_d']:.3f} | {pl['e_f']:.3f} | {cal_s} | {paper.get(name, '—')} |"
         )
     out.append("")
-    for name in ["fire", "fire_cnn", "sar", "sar_cnn"]:
+    for name in MODELS:
         for suffix, label in [("", ""), ("_snow", " with white snow"), ("_snow_thermal", " with thermal snow")]:
             ev = load(RES / f"{name}{suffix}.json".replace(f"{name}{suffix}", f"{name}_val{suffix}"))
             if ev:
@@ -70,6 +90,18 @@ def main():
                 out.append("")
     for b in sorted(RES.glob("bench_*.json")):
         rows = json.loads(b.read_text())
+        if "classify_frame" in rows[0]:
+            out.append(f"**{b.stem}** (`detector bench --tile-overlap`, {rows[0]['format']} frames)\n")
+            out.append("| frame | tiles | classify_frame p50 / p90 / p99 ms | frames/s | one run per tile p50 / p90 / p99 ms |")
+            out.append("|---|---|---|---|---|")
+            for r in rows:
+                c, t = r["classify_frame"], r["per_tile"]
+                out.append(
+                    f"| {r['width']}x{r['height']} | {r['tiles']} | {c['p50_ms']:.2f} / {c['p90_ms']:.2f} / {c['p99_ms']:.2f} | "
+                    f"{c['per_second']:.1f} | {t['p50_ms']:.2f} / {t['p90_ms']:.2f} / {t['p99_ms']:.2f} |"
+                )
+            out.append("")
+            continue
         out.append(f"**{b.stem}** (`detector bench`, {rows[0]['format']} frames)\n")
         out.append("| frame | preprocess p50 / p90 / p99 ms | preprocess /s | classify p50 / p90 / p99 ms | classified frames/s |")
         out.append("|---|---|---|---|---|")

@@ -27,6 +27,7 @@ pub mod dataset;
 pub mod metrics;
 pub mod node;
 pub mod preprocess;
+pub mod roc;
 pub mod runtime;
 pub mod snow;
 pub mod tiling;

@@ -51,6 +51,27 @@ enum Cmd {
         #[arg(long)]
         threads: Option<usize>,
     },
+    /// The ROC on whole camera frames, as the detector stage sees them (tiles at native
+    /// resolution, the best tile's score): DIR/<target class>/ holds frames with a target,
+    /// DIR/none/ frames without.
+    FrameRoc {
+        /// The ONNX model; its card is the same path with `.json`.
+        #[arg(long, default_value = "models/sar.onnx")]
+        model: PathBuf,
+        /// Frame folders (`<target class>/` and `none/` inside); several are pooled.
+        #[arg(required = true)]
+        dirs: Vec<PathBuf>,
+        /// Overlap of the tiles, as the mission's `detector.tile_overlap`.
+        #[arg(long, default_value_t = 0.25)]
+        tile_overlap: f64,
+        /// Write the frame ROC into the card as `roc` (the tile ROC is kept as `tile_roc`), with
+        /// `planner.e_d` / `planner.e_f` at the card's threshold.
+        #[arg(long)]
+        write: bool,
+        /// ONNX Runtime threads (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+    },
     /// Classify image files and print the class and probabilities of each.
     Classify {
         /// The ONNX model; its card is the same path with `.json`.
@@ -276,6 +297,118 @@ fn eval(
     Ok(())
 }
 
+fn frame_roc(
+    model: &Path,
+    dirs: &[PathBuf],
+    overlap: f64,
+    write: bool,
+    threads: Option<usize>,
+) -> Result<()> {
+    let mut det = load(model, threads)?;
+    let card = det.card().clone();
+    // Folder names: the target classes, then `none` for frames without a target.
+    let mut folders = card.target_classes.clone();
+    folders.push("none".into());
+    let (mut target_scores, mut empty_scores) = (Vec::new(), Vec::new());
+    let t0 = Instant::now();
+    for dir in dirs {
+        let samples = list_class_folders(dir, &folders)
+            .with_context(|| format!("reading frames {}", dir.display()))?;
+        for s in samples {
+            let img = OwnedImage::open(&s.path)?;
+            let frame = img
+                .frame()
+                .with_context(|| format!("image {}", s.path.display()))?;
+            let verdict = det
+                .classify_frame(&frame, overlap)
+                .with_context(|| format!("classifying {}", s.path.display()))?;
+            if s.class_index < card.target_classes.len() {
+                target_scores.push(verdict.score);
+            } else {
+                empty_scores.push(verdict.score);
+            }
+        }
+    }
+    if target_scores.is_empty() || empty_scores.is_empty() {
+        bail!(
+            "need frames with a target (folders {:?}) and without (folder none/); found {} and {}",
+            card.target_classes,
+            target_scores.len(),
+            empty_scores.len()
+        );
+    }
+    let points = detector::roc::roc(&target_scores, &empty_scores, &detector::roc::THRESHOLDS);
+    println!(
+        "model {} on whole frames ({} with a target, {} without; tile overlap {overlap}; {:.1} s)",
+        model.display(),
+        target_scores.len(),
+        empty_scores.len(),
+        t0.elapsed().as_secs_f64()
+    );
+    println!(
+        "{:>9} {:>7} {:>7} {:>9} {:>12}",
+        "threshold", "e_d", "e_f", "missed", "false alarms"
+    );
+    for p in &points {
+        println!(
+            "{:>9.3} {:>7.3} {:>7.3} {:>5}/{:<3} {:>8}/{:<3}",
+            p.threshold, p.e_d, p.e_f, p.missed, p.targets, p.false_alarms, p.spares
+        );
+    }
+    if write {
+        let card_path = model.with_extension("json");
+        let text = std::fs::read_to_string(&card_path)
+            .with_context(|| format!("reading {}", card_path.display()))?;
+        let mut doc: serde_json::Value = serde_json::from_str(&text)
+            .with_context(|| format!("parsing {}", card_path.display()))?;
+        let threshold = f64::from(card.threshold());
+        let at = points
+            .iter()
+            .min_by(|a, b| {
+                (a.threshold - threshold)
+                    .abs()
+                    .total_cmp(&(b.threshold - threshold).abs())
+            })
+            .context("an empty threshold list")?;
+        let obj = doc
+            .as_object_mut()
+            .with_context(|| format!("{} is not a JSON object", card_path.display()))?;
+        if obj.get("roc_source").and_then(|v| v.as_str()) != Some("whole frames") {
+            if let Some(tile) = obj.remove("roc") {
+                obj.insert("tile_roc".into(), tile);
+            }
+        }
+        obj.insert("roc".into(), serde_json::to_value(&points)?);
+        obj.insert("roc_source".into(), "whole frames".into());
+        obj.insert(
+            "roc_frames".into(),
+            serde_json::json!({
+                "dirs": dirs.iter().map(|d| d.display().to_string()).collect::<Vec<_>>(),
+                "with_target": target_scores.len(),
+                "without": empty_scores.len(),
+                "tile_overlap": overlap,
+                "score": "the best tile's calibrated target probability (detector-stage's score)",
+            }),
+        );
+        if let Some(planner) = obj.get_mut("planner").and_then(|v| v.as_object_mut()) {
+            planner.insert("e_d".into(), at.e_d.into());
+            planner.insert("e_f".into(), at.e_f.into());
+            planner.insert("threshold".into(), at.threshold.into());
+            planner.insert(
+                "definition".into(),
+                "e_d / e_f: Jeffreys estimates (k + 1/2) / (n + 1) of whole frames with a target \
+                 whose best tile scores below the threshold / frames without one whose best \
+                 tile scores at or above it (see roc, roc_frames)"
+                    .into(),
+            );
+        }
+        std::fs::write(&card_path, serde_json::to_string_pretty(&doc)? + "\n")
+            .with_context(|| format!("writing {}", card_path.display()))?;
+        eprintln!("wrote the frame ROC into {}", card_path.display());
+    }
+    Ok(())
+}
+
 fn classify(model: &Path, images: &[PathBuf]) -> Result<()> {
     let mut det = load(model, None)?;
     for p in images {
@@ -458,6 +591,13 @@ fn main() -> Result<()> {
             threads,
         ),
         Cmd::Classify { model, images } => classify(&model, &images),
+        Cmd::FrameRoc {
+            model,
+            dirs,
+            tile_overlap,
+            write,
+            threads,
+        } => frame_roc(&model, &dirs, tile_overlap, write, threads),
         Cmd::Bench {
             model,
             format,

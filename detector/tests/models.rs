@@ -55,7 +55,11 @@ fn sar_model_classifies_the_sample_well_above_chance() {
 fn pretrained_backbones_classify_the_sample_well_above_chance() {
     let cm = eval_sample("fire_effnet", "fire");
     assert_eq!(cm.total(), 60);
-    assert!(cm.accuracy() >= 0.7, "fire_effnet accuracy {}", cm.accuracy());
+    assert!(
+        cm.accuracy() >= 0.7,
+        "fire_effnet accuracy {}",
+        cm.accuracy()
+    );
 }
 
 #[test]
@@ -259,4 +263,51 @@ fn gray_and_rgb_versions_of_a_gray_image_agree() {
     for (x, y) in a.probabilities.iter().zip(&b.probabilities) {
         assert!((x - y).abs() < 1e-3, "{a:?} vs {b:?}");
     }
+}
+
+/// `detector frame-roc --write` measures the ROC on whole frames, as the stage classifies them,
+/// and writes it into the card with the planner's rates at the card's threshold.
+#[test]
+fn frame_roc_is_measured_on_whole_frames_and_written_into_the_card() {
+    let dir = std::env::temp_dir().join(format!("detector-frame-roc-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let onnx = dir.join("m.onnx");
+    std::fs::copy(model("sar"), &onnx).expect("copy model");
+    let mut card: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(model("sar").with_extension("json")).expect("card"),
+    )
+    .expect("card JSON");
+    card["roc"] = serde_json::json!([{"threshold": 0.5, "e_d": 0.2, "e_f": 0.1}]);
+    card.as_object_mut().map(|o| o.remove("roc_source"));
+    card["planner"]["threshold"] = serde_json::json!(0.5);
+    std::fs::write(dir.join("m.json"), card.to_string()).expect("write card");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_detector"))
+        .args(["frame-roc", "--threads", "1", "--write", "--model"])
+        .arg(&onnx)
+        .arg(repo().join("data-sample/sar_frames_val"))
+        .output()
+        .expect("the detector binary runs");
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(
+        out.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("12 with a target, 12 without"), "{stdout}");
+    let written: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("m.json")).expect("card"))
+            .expect("JSON");
+    let roc = written["roc"].as_array().expect("roc");
+    assert_eq!(roc.len(), detector::roc::THRESHOLDS.len());
+    assert_eq!(written["tile_roc"][0]["e_d"], serde_json::json!(0.2));
+    assert_eq!(written["roc_source"], serde_json::json!("whole frames"));
+    let half = roc
+        .iter()
+        .find(|p| p["threshold"] == serde_json::json!(0.5))
+        .expect("the 0.5 point");
+    assert_eq!(half["targets"], serde_json::json!(12));
+    assert_eq!(written["planner"]["e_f"], half["e_f"]);
+    // The written card loads, and the detector reports at its threshold.
+    Detector::load(&onnx).expect("the written card is valid");
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -29,7 +29,7 @@ fn the_stage_refuses_a_bad_frame_answers_a_good_one_and_stops() {
     let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/sar.onnx");
     let config = NodeConfig {
         vehicle: vehicle.clone(),
-        model,
+        model: model.clone(),
         threads: 1,
         tile_overlap: 0.25,
         frame: ExpectedFrame {
@@ -97,7 +97,12 @@ fn the_stage_refuses_a_bad_frame_answers_a_good_one_and_stops() {
     );
     assert_eq!((d.tiles, d.tile_width, d.tile_height), (9, 256, 256));
     assert_eq!(d.model_id(), "sar");
-    assert_eq!(d.threshold, 0.5);
+    let card = detector::ModelCard::load(&model.with_extension("json")).expect("the card");
+    assert_eq!(
+        d.threshold,
+        card.threshold(),
+        "the card's operating threshold"
+    );
     assert_eq!(d.is_positive(), d.score >= d.threshold);
     assert!(d.latency_ns > 0 && d.latency_ns < 10_000_000_000, "{d:?}");
     assert_eq!(

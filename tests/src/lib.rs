@@ -76,6 +76,33 @@ pub struct TestMission {
     pub file: MissionFile,
 }
 
+/// The shipped thermal model with its card's operating threshold set to 0.5 (the card's own rates
+/// there), in `dir/model/`: at the shipped threshold (0.9) a 100-cell test mission sees hardly
+/// a false alarm, and the tests need alerts, ground checks and their faults. Returns the model
+/// path (a symbolic link to `models/sar.onnx`, the card beside it).
+pub fn test_model(dir: &Path) -> PathBuf {
+    let shipped = repo().join("models/sar.onnx");
+    let folder = dir.join("model");
+    std::fs::create_dir_all(&folder).expect("test model folder");
+    let model = folder.join("sar.onnx");
+    std::os::unix::fs::symlink(&shipped, &model).expect("linking the shipped model");
+    let text = std::fs::read_to_string(shipped.with_extension("json")).expect("the shipped card");
+    let mut card: serde_json::Value = serde_json::from_str(&text).expect("card JSON");
+    let half = card["roc"]
+        .as_array()
+        .and_then(|roc| {
+            roc.iter()
+                .find(|p| p["threshold"] == serde_json::json!(0.5))
+        })
+        .cloned()
+        .expect("the card's ROC has the 0.5 point");
+    card["planner"]["threshold"] = serde_json::json!(0.5);
+    card["planner"]["e_d"] = half["e_d"].clone();
+    card["planner"]["e_f"] = half["e_f"].clone();
+    std::fs::write(folder.join("sar.json"), card.to_string()).expect("writing the test card");
+    model
+}
+
 /// Writes a mission on a 10×10-cell area for test `name` with its own vehicle id; `seed`
 /// moves the target and the frame choice. `extra` is appended to the file (e.g. a stage's
 /// restart settings).
@@ -95,6 +122,8 @@ pub fn write_mission_with(name: &str, seed: u64, planner_extra: &str, extra: &st
     let tx = 20.0 + (h % 260) as f64;
     let ty = 20.0 + ((h >> 20) % 210) as f64;
     let bin = bin_dir();
+    let model = test_model(&dir);
+    let model = model.display();
     let text = format!(
         r#"vehicle = "{vehicle}"
 [area]
@@ -123,7 +152,7 @@ width = 640
 height = 512
 format = "gray8"
 [detector]
-model = "{repo}/models/sar.onnx"
+model = "{model}"
 threads = 1
 [planner]
 kind = "gain-rate"

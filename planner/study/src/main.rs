@@ -331,7 +331,7 @@ fn choose_operating_point(args: OperatingPointArgs) -> Result<()> {
     if card.roc.is_empty() {
         bail!(
             "model card {} has no `roc` (thresholds with their validation e_d and e_f); \
-             training/finetune.py writes one",
+             training/calibrate.py writes one",
             args.card.display()
         );
     }
