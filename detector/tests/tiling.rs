@@ -124,7 +124,10 @@ fn a_pasted_person_is_found_in_the_tile_that_covers_it() {
             v.tile, v.score, empty.score
         );
         assert!(v.score > empty.score, "{v:?} vs {empty:?}");
-        assert!(v.positive && v.class_index == 0, "{v:?}");
+        // Person is the tile's most probable class; whether that is reported depends on the
+        // card's operating threshold (chosen by the study, 0.9 for the shipped card).
+        assert!(v.class_index == 0 && v.score > 0.5, "{v:?}");
+        assert_eq!(v.positive, v.score >= v.threshold, "{v:?}");
         // The best tile overlaps the pasted one (where in the 256×256 tile the person stands
         // is not recorded, so off the grid any overlapping tile may hold all of them).
         let ox = (v.tile.x + 256)
