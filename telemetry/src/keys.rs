@@ -55,6 +55,18 @@ impl Topic {
         }
     }
 
+    /// What zenoh does when the link cannot take a message of this topic now. Poses and
+    /// detections are superseded by the next one and may be dropped (zenoh's default, after
+    /// 1 ms); a lost status, alert, map delta, waypoint, command or reply changes what the
+    /// ground knows or does, so those wait for the link (up to zenoh's `wait_before_close`).
+    /// On a starved 2-core vehicle the 1 ms drop lost the final status and command replies.
+    pub fn congestion_control(self) -> zenoh::qos::CongestionControl {
+        match self {
+            Topic::Pose | Topic::Detection => zenoh::qos::CongestionControl::Drop,
+            _ => zenoh::qos::CongestionControl::Block,
+        }
+    }
+
     /// The topic named `name`, if any.
     pub fn from_name(name: &str) -> Option<Topic> {
         Topic::FROM_VEHICLE
@@ -111,6 +123,32 @@ pub fn parse(prefix: &str, key: &str) -> Option<Parsed> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use zenoh::qos::CongestionControl;
+
+    #[test]
+    fn only_superseded_topics_may_be_dropped_on_a_congested_link() {
+        for topic in [
+            Topic::Status,
+            Topic::Alert,
+            Topic::Map,
+            Topic::Waypoint,
+            Topic::Command,
+            Topic::Reply,
+        ] {
+            assert_eq!(
+                topic.congestion_control(),
+                CongestionControl::Block,
+                "{topic:?}"
+            );
+        }
+        for topic in [Topic::Pose, Topic::Detection] {
+            assert_eq!(
+                topic.congestion_control(),
+                CongestionControl::Drop,
+                "{topic:?}"
+            );
+        }
+    }
 
     #[test]
     fn keys_round_trip_and_foreign_keys_are_refused() {

@@ -251,6 +251,7 @@ impl CommandSender {
     pub fn send_raw(&self, vehicle: &str, bytes: Vec<u8>) -> Result<(), LinkError> {
         self.session
             .put(key(&self.prefix, vehicle, Topic::Command), bytes)
+            .congestion_control(Topic::Command.congestion_control())
             .wait()
             .map_err(zerr("send a command"))
     }

@@ -178,6 +178,7 @@ pub fn run(mission_path: &Path) -> Result<(), StageError> {
     let publisher = |topic: Topic| {
         session
             .declare_publisher(key(&prefix, &vehicle, topic))
+            .congestion_control(topic.congestion_control())
             .wait()
             .map_err(zerr(format!("declare the {} publisher", topic.name())))
     };
@@ -373,15 +374,17 @@ pub fn run(mission_path: &Path) -> Result<(), StageError> {
         }
         for st in statuses.drain()? {
             let msg = status_msg(&vehicle, &st);
-            put(&pub_status, &msg);
+            // Kept before it is sent, so a catch-up answered in between is never older than
+            // a status the ground already has.
             if let Ok(mut s) = shared.lock() {
-                s.status = Some(msg);
+                s.status = Some(msg.clone());
                 if have_snapshot && !s.mirror.note_status(st.looks, st.cell) {
                     // Statuses were dropped: the path has a gap; ask for the whole state.
                     have_snapshot = false;
                     synced_at = None;
                 }
             }
+            put(&pub_status, &msg);
         }
         for r in replies.drain()? {
             if forwarded.remove(&r.id).is_none() {
