@@ -74,6 +74,7 @@ pub fn decide(config: &StageConfig, exit: Exit, restarts: u32) -> Decision {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use messages::mission::Scheduling;
 
     fn stage(restart: RestartPolicy) -> StageConfig {
         StageConfig {
@@ -84,6 +85,7 @@ mod tests {
             backoff_ms: 100,
             backoff_max_ms: 250,
             nice: 0,
+            scheduling: Scheduling::Normal,
         }
     }
 

@@ -2,6 +2,7 @@
 //! death tied to launch's (Linux `PR_SET_PDEATHSIG`, so no stage outlives a killed launch), and
 //! a clean stop (SIGTERM, a grace period, then SIGKILL).
 
+use messages::mission::Scheduling;
 use std::io::{BufRead, BufReader, Read};
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
@@ -86,13 +87,14 @@ fn forward(stage: String, from: impl Read + Send + 'static, log: Sender<Output>)
     });
 }
 
-/// Starts `program args…` for `stage`, its output sent as prefixed lines to `log`. The child
-/// is killed by the kernel if launch dies, and gets its own process group.
+/// Starts `program args…` for `stage` at niceness `nice` under `scheduling`, its output sent
+/// as prefixed lines to `log`. The child is killed by the kernel if launch dies, and gets its
+/// own process group.
 pub fn spawn(
     stage: &str,
     program: &Path,
     args: &[String],
-    nice: i32,
+    (nice, scheduling): (i32, Scheduling),
     log: &Sender<Output>,
 ) -> Result<Child, SpawnError> {
     let mut cmd = Command::new(program);
@@ -101,14 +103,19 @@ pub fn spawn(
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .process_group(0);
-    // SAFETY: prctl and setpriority are async-signal-safe; the closure touches no memory of
-    // the parent.
+    let idle = scheduling == Scheduling::Idle;
+    // SAFETY: prctl, setpriority and sched_setscheduler are plain system calls, safe between
+    // fork and exec; the closure touches no memory of the parent.
     unsafe {
         cmd.pre_exec(move || {
             if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM as libc::c_ulong) != 0 {
                 return Err(std::io::Error::last_os_error());
             }
             if nice > 0 && libc::setpriority(libc::PRIO_PROCESS, 0, nice) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            let param = libc::sched_param { sched_priority: 0 };
+            if idle && libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) != 0 {
                 return Err(std::io::Error::last_os_error());
             }
             // If launch died between fork and prctl, the signal would never come.
@@ -163,5 +170,35 @@ pub fn stop_all(children: &mut [(String, Child)], grace: Duration) {
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::mpsc::channel;
+
+    /// Starts `sleep` the way launch starts a stage and reads back how the kernel schedules it.
+    fn started_as(cpu: (i32, Scheduling)) -> (libc::c_int, libc::c_int) {
+        let (log, _lines) = channel();
+        let child =
+            spawn("test", Path::new("sleep"), &["5".into()], cpu, &log).expect("sleep starts");
+        let pid = child.id() as libc::pid_t;
+        // SAFETY: plain queries of a child we own and have not reaped.
+        let (policy, nice) = unsafe {
+            (
+                libc::sched_getscheduler(pid),
+                libc::getpriority(libc::PRIO_PROCESS, pid as libc::id_t),
+            )
+        };
+        stop_all(&mut [("test".into(), child)], Duration::from_secs(2));
+        (policy, nice)
+    }
+
+    #[test]
+    fn a_stage_runs_at_its_niceness_and_scheduling_policy() {
+        assert_eq!(started_as((0, Scheduling::Normal)), (libc::SCHED_OTHER, 0));
+        assert_eq!(started_as((7, Scheduling::Normal)), (libc::SCHED_OTHER, 7));
+        assert_eq!(started_as((0, Scheduling::Idle)).0, libc::SCHED_IDLE);
     }
 }

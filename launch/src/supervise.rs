@@ -10,7 +10,7 @@ use crate::policy::{Decision, Exit, decide};
 use crate::process::{Output, resolve, spawn, stop_all};
 use crate::{LaunchError, check_shared_memory, free_bytes};
 use indicatif::{ProgressBar, ProgressStyle};
-use messages::mission::MissionFile;
+use messages::mission::{MissionFile, Scheduling};
 use messages::services::{Link, clean_dead_nodes, live_nodes};
 use messages::{MissionState, MissionStatus};
 use planner::node::MissionResult;
@@ -179,7 +179,7 @@ fn watch_status(
 struct Stage {
     program: PathBuf,
     args: Vec<String>,
-    nice: i32,
+    cpu: (i32, Scheduling),
     child: Option<Child>,
     restarts: u32,
     started: Instant,
@@ -219,7 +219,8 @@ pub fn run(prepared: Prepared, options: &Options) -> Result<Outcome, LaunchError
         let mut args = vec!["--mission".to_owned(), path.display().to_string()];
         args.extend(cfg.args.iter().cloned());
         let program = resolve(name, &cfg.command)?;
-        let child = spawn(name, &program, &args, cfg.nice, &log_tx)?;
+        let cpu = (cfg.nice, cfg.scheduling);
+        let child = spawn(name, &program, &args, cpu, &log_tx)?;
         say(
             &bar,
             format!("[launch] started {name} (pid {})", child.id()),
@@ -229,7 +230,7 @@ pub fn run(prepared: Prepared, options: &Options) -> Result<Outcome, LaunchError
             Stage {
                 program,
                 args,
-                nice: cfg.nice,
+                cpu,
                 child: Some(child),
                 restarts: 0,
                 started: Instant::now(),
@@ -295,7 +296,7 @@ fn supervise(
             let Some(stage) = stages.get_mut(&name) else {
                 continue;
             };
-            match spawn(&name, &stage.program, &stage.args, stage.nice, log_tx) {
+            match spawn(&name, &stage.program, &stage.args, stage.cpu, log_tx) {
                 Ok(child) => {
                     say(
                         bar,

@@ -294,6 +294,19 @@ pub enum RestartPolicy {
     Always,
 }
 
+/// How the kernel shares the CPU between a stage and the others.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Scheduling {
+    /// The ordinary time-sharing policy, weighted by `nice`.
+    #[default]
+    Normal,
+    /// Linux `SCHED_IDLE`: the stage runs only on a core no other stage wants, and yields it
+    /// at once when one does. For best-effort stages (telemetry) on a vehicle whose loop keeps
+    /// every core busy: a niced stage still takes its weighted share, an idle one takes none.
+    Idle,
+}
+
 /// How launch runs one stage.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -319,6 +332,9 @@ pub struct StageConfig {
     /// best-effort stage such as telemetry runs niced so it never takes the loop's cores.
     #[serde(default)]
     pub nice: i32,
+    /// The scheduling policy; under `idle`, `nice` has no effect.
+    #[serde(default)]
+    pub scheduling: Scheduling,
 }
 
 fn default_restart() -> RestartPolicy {

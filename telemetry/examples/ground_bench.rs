@@ -391,12 +391,13 @@ fn fly_default(with_telemetry: bool, run: usize) -> anyhow::Result<(f64, f64, f6
     let mission = dir.join("mission.toml");
     std::fs::write(&mission, &text)?;
     // With telemetry, a ground station follows the whole flight: the real `ground` binary,
-    // niced, since on a real mission it runs on another machine, not on the vehicle's cores.
+    // under SCHED_IDLE (`chrt --idle`), since on a real mission it runs on another machine,
+    // not on the vehicle's cores.
     let events_log = dir.join("ground.jsonl");
     let ground = if with_telemetry {
         Some(Stage(
-            Process::new("nice")
-                .args(["-n", "19"])
+            Process::new("chrt")
+                .args(["--idle", "0"])
                 .arg(repo.join("target/release/ground"))
                 .args(["--connect", &format!("tcp/127.0.0.1:{port}"), "--json"])
                 .stdout(std::fs::File::create(&events_log)?)
