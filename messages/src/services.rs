@@ -500,6 +500,14 @@ impl FrameInbox {
         wait_on(self.listener.as_ref(), timeout, &self.name)
     }
 
+    /// Whether a frame waits to be received: a receiver that holds its one borrowed frame
+    /// (`FRAME_BORROWED`) lets it go only when there is a next one.
+    pub fn has_frames(&self) -> Result<bool, TransportError> {
+        self.subscriber
+            .has_samples()
+            .map_err(ice("look for a frame", &self.name))
+    }
+
     /// The oldest frame not yet received, if any.
     pub fn receive(&self) -> Result<Option<FrameSample>, TransportError> {
         self.subscriber

@@ -20,7 +20,7 @@ use crate::wire::{
     WaypointMsg, ZENOH_WIRE_VERSION,
 };
 use messages::mission::{MissionError, MissionFile};
-use messages::services::{Link, TransportError, live_nodes, stop_flag};
+use messages::services::{FrameSample, Link, TransportError, live_nodes, stop_flag};
 use messages::wire::{CommandCode, NO_CELL, ReplyCode};
 use messages::{
     AlertEvent, Command, CommandReply, Detection, MapChange, MissionState, MissionStatus,
@@ -249,6 +249,8 @@ pub fn run(mission_path: &Path) -> Result<(), StageError> {
     let mut tokens: BTreeMap<String, zenoh::liveliness::LivelinessToken> = BTreeMap::new();
     let mut forwarded: BTreeMap<u64, (Command, Instant)> = BTreeMap::new();
     let mut store = FrameStore::default();
+    let mut held: Option<FrameSample> = None;
+    let mut held_answered = false;
     let mut last_map = Instant::now() - map_every;
     let mut last_liveness = Instant::now() - LIVENESS_EVERY;
     let mut synced_at: Option<Instant> = None;
@@ -281,9 +283,32 @@ pub fn run(mission_path: &Path) -> Result<(), StageError> {
         }
         alert_events.wait(Duration::from_millis(50))?;
 
-        while let Some(frame) = frames.receive()? {
+        // Detections first: each names a frame published before it, so the frames received
+        // below include every one of theirs. The frame in hand stays in shared memory (no
+        // copy: copying every frame slowed the loop by about 0.7 ms a cell on 2 cores, even
+        // under SCHED_IDLE) until the next one comes; it is copied into `store` only if its
+        // detection has not come by then.
+        let mut pending = detections.drain()?;
+        while frames.has_frames()? {
+            if let Some(old) = held.take() {
+                let sequence = old.user_header().sequence;
+                let (now, later) = pending
+                    .into_iter()
+                    .partition(|d: &Detection| d.frame_sequence == sequence);
+                pending = later;
+                for d in &now {
+                    on_detection(d, Some(&old), &store, &vehicle, &pub_detection, &mut book);
+                }
+                if now.is_empty() && !held_answered {
+                    store.keep(*old.user_header(), old.payload());
+                }
+            }
+            let Some(frame) = frames.receive()? else {
+                break;
+            };
             let h = *frame.user_header();
-            store.keep(h, frame.payload());
+            held = Some(frame);
+            held_answered = false;
             let pose = PoseMsg {
                 vehicle: vehicle.clone(),
                 frame_sequence: h.sequence,
@@ -301,30 +326,12 @@ pub fn run(mission_path: &Path) -> Result<(), StageError> {
                 s.pose = Some(pose);
             }
         }
-        for d in detections.drain()? {
-            let msg = DetectionMsg {
-                vehicle: vehicle.clone(),
-                frame_sequence: d.frame_sequence,
-                look: d.waypoint_sequence,
-                cell: d.cell,
-                score: d.score,
-                threshold: d.threshold,
-                positive: d.is_positive(),
-                class_index: d.class_index,
-                model: d.model_id(),
-                tile: [d.tile_x, d.tile_y, d.tile_width, d.tile_height],
-                detector_ms: d.latency_ns as f64 / 1e6,
-                detected_unix_ns: d.capture_timestamp_ns + d.latency_ns,
-            };
-            put(&pub_detection, &msg);
-            if msg.positive {
-                let jpeg = store.get(d.frame_sequence).and_then(|(h, px)| {
-                    jpeg_with_tile(h, px, msg.tile)
-                        .map_err(|e| eprintln!("alert photo: {e}"))
-                        .ok()
-                });
-                book.positive(msg, jpeg);
-            }
+        for d in &pending {
+            let in_hand = held
+                .as_ref()
+                .filter(|f| f.user_header().sequence == d.frame_sequence);
+            held_answered |= in_hand.is_some();
+            on_detection(d, in_hand, &store, &vehicle, &pub_detection, &mut book);
         }
         for w in waypoints.drain()? {
             if w.mission_over() && (w.x_m, w.y_m) == (w.from_x_m, w.from_y_m) {
@@ -365,11 +372,13 @@ pub fn run(mission_path: &Path) -> Result<(), StageError> {
             }
         }
         for e in alert_events.drain()? {
-            if let Some(alert) = book.planner_event(&e, place(e.cell))? {
-                put(&pub_alert, &alert);
-            }
+            let alert = book.planner_event(&e, place(e.cell))?;
+            // As with statuses: a catch-up answered in between already lists the alert.
             if let Ok(mut s) = shared.lock() {
                 s.alerts = book.open_alerts();
+            }
+            if let Some(alert) = alert {
+                put(&pub_alert, &alert);
             }
         }
         for st in statuses.drain()? {
@@ -478,6 +487,45 @@ pub fn run(mission_path: &Path) -> Result<(), StageError> {
         if stopping {
             return Ok(());
         }
+    }
+}
+
+/// Publishes detection `d`, and keeps it for an alert when positive, with its photo from
+/// `in_hand` (its frame, still in shared memory) or else from a copy in `store`.
+fn on_detection(
+    d: &Detection,
+    in_hand: Option<&FrameSample>,
+    store: &FrameStore,
+    vehicle: &str,
+    publisher: &zenoh::pubsub::Publisher<'_>,
+    book: &mut AlertBook,
+) {
+    let msg = DetectionMsg {
+        vehicle: vehicle.to_owned(),
+        frame_sequence: d.frame_sequence,
+        look: d.waypoint_sequence,
+        cell: d.cell,
+        score: d.score,
+        threshold: d.threshold,
+        positive: d.is_positive(),
+        class_index: d.class_index,
+        model: d.model_id(),
+        tile: [d.tile_x, d.tile_y, d.tile_width, d.tile_height],
+        detector_ms: d.latency_ns as f64 / 1e6,
+        detected_unix_ns: d.capture_timestamp_ns + d.latency_ns,
+    };
+    put(publisher, &msg);
+    if msg.positive {
+        let frame = match in_hand {
+            Some(f) => Some((f.user_header(), f.payload())),
+            None => store.get(d.frame_sequence),
+        };
+        let jpeg = frame.and_then(|(h, px)| {
+            jpeg_with_tile(h, px, msg.tile)
+                .map_err(|e| eprintln!("alert photo: {e}"))
+                .ok()
+        });
+        book.positive(msg, jpeg);
     }
 }
 

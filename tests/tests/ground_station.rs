@@ -92,11 +92,15 @@ fn a_click_on_reject_rules_the_cell_out_and_a_click_on_confirm_ends_the_mission(
         if page.wait_for(&button, Duration::from_secs(30)).is_err() {
             break;
         }
+        // The page redraws on every event: the alert may have closed since it was seen.
         let alert = page
             .eval(&format!(
-                "(() => {{ const b = document.querySelector('{button}'); return [Number(b.dataset.look), Number(b.dataset.cell)]; }})()"
+                "(() => {{ const b = document.querySelector('{button}'); return b && [Number(b.dataset.look), Number(b.dataset.cell)]; }})()"
             ))
             .expect("the alert's look and cell");
+        if alert.is_null() {
+            continue;
+        }
         let look = alert[0].as_u64().expect("look");
         let cell = alert[1].as_u64().expect("cell") as usize;
         let verdict_of = |m: &TestMission| {
