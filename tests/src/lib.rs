@@ -288,6 +288,30 @@ impl Launched {
     }
 }
 
+impl Drop for Launched {
+    /// A test that fails before [`Launched::wait`] still stops its mission: SIGTERM (launch
+    /// stops every stage), then SIGKILL after 10 s (the stages die with launch).
+    fn drop(&mut self) {
+        let running = |child: &mut Child| matches!(child.try_wait(), Ok(None));
+        if !running(&mut self.child) {
+            return;
+        }
+        // SAFETY: kill(2) on our own child, not yet reaped, so its pid is still ours.
+        unsafe {
+            libc::kill(self.child.id() as libc::pid_t, libc::SIGTERM);
+        }
+        let t = Instant::now();
+        while running(&mut self.child) {
+            if t.elapsed() > Duration::from_secs(10) {
+                let _ = self.child.kill();
+                let _ = self.child.wait();
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
 /// The launch log of a test mission.
 pub fn log(mission: &TestMission) -> String {
     std::fs::read_to_string(mission.dir.join("launch.log")).unwrap_or_default()
