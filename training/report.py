@@ -22,6 +22,11 @@ def seeds(card):
     return f"{s['accuracy_mean']:.3f} ± {s['accuracy_std']:.3f} (n={n})" if n > 1 else f"{s['accuracy_mean']:.3f} (n=1)"
 
 
+def quantiles(timing):
+    """A benchmark timing's p50 / p90 / p99 in milliseconds, as the tables print it."""
+    return f"{timing['p50_ms']:.2f} / {timing['p90_ms']:.2f} / {timing['p99_ms']:.2f}"
+
+
 def per_class_table(ev):
     rows = ["| class | precision | recall | F1 | support |", "|---|---|---|---|---|"]
     for name, m in ev["per_class"]:
@@ -97,8 +102,8 @@ def main():
             for r in rows:
                 c, t = r["classify_frame"], r["per_tile"]
                 out.append(
-                    f"| {r['width']}x{r['height']} | {r['tiles']} | {c['p50_ms']:.2f} / {c['p90_ms']:.2f} / {c['p99_ms']:.2f} | "
-                    f"{c['per_second']:.1f} | {t['p50_ms']:.2f} / {t['p90_ms']:.2f} / {t['p99_ms']:.2f} |"
+                    f"| {r['width']}x{r['height']} | {r['tiles']} | {quantiles(c)} | "
+                    f"{c['per_second']:.1f} | {quantiles(t)} |"
                 )
             out.append("")
             continue
@@ -108,8 +113,8 @@ def main():
         for r in rows:
             p, c = r["preprocess"], r["classify"]
             out.append(
-                f"| {r['width']}x{r['height']} | {p['p50_ms']:.2f} / {p['p90_ms']:.2f} / {p['p99_ms']:.2f} | {p['per_second']:.0f} | "
-                f"{c['p50_ms']:.2f} / {c['p90_ms']:.2f} / {c['p99_ms']:.2f} | {c['per_second']:.1f} |"
+                f"| {r['width']}x{r['height']} | {quantiles(p)} | {p['per_second']:.0f} | "
+                f"{quantiles(c)} | {c['per_second']:.1f} |"
             )
         out.append("")
     print("\n".join(out))
