@@ -5,5 +5,5 @@
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 . scripts/setup.sh
-cargo build --release --quiet -p camera -p detector -p planner -p telemetry -p launch --bins
+cargo build --release --quiet -p camera -p detector -p planner -p telemetry -p ground -p launch --bins
 exec target/release/launch "$@"

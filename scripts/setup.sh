@@ -9,7 +9,7 @@ cache_dir="$repo_root/.cache"
 mkdir -p "$cache_dir"
 
 # --- Debian packages: fonts and fontconfig for the plots (plotters' ttf backend), Chromium for
-#     the ground station page's browser tests (telemetry/tests/browser.rs) ---
+#     the ground station page's browser tests (ground/tests/browser.rs) ---
 need_debs=()
 for pkg in pkg-config libfontconfig1-dev fonts-dejavu-core chromium; do
   dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || need_debs+=("$pkg")

@@ -13,17 +13,16 @@
 //! or running afterwards; the example checks it and fails otherwise.
 
 use anyhow::{Context, Result, bail};
-use camera::source::splitmix64;
 use clap::Parser;
 use iceoryx2::prelude::*;
-use messages::services::{FrameOutbox, Link, live_nodes};
 use messages::{FrameHeader, PixelFormat};
+use mission::mix64;
 use std::io::{BufRead, BufReader, Read, Write};
-use std::mem::MaybeUninit;
 use std::os::unix::net::{UnixListener, UnixStream};
 use std::path::PathBuf;
 use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use transport::{FrameOutbox, Link, live_nodes};
 
 /// Frames sent before measuring (shared-memory pages are touched for the first time here).
 const WARM_UP: usize = 5;
@@ -137,7 +136,7 @@ fn receiver(vehicle: &str, socket: &std::path::Path) -> Result<()> {
 }
 
 /// Waits for one frame over iceoryx2 and returns its one-way latency, or None when it is lost.
-fn receive_one(inbox: &messages::services::FrameInbox) -> Result<Option<u64>> {
+fn receive_one(inbox: &transport::FrameInbox) -> Result<Option<u64>> {
     let deadline = Instant::now() + FRAME_TIMEOUT;
     loop {
         if let Some(sample) = inbox.receive()? {
@@ -205,7 +204,7 @@ impl Drop for Receiver {
 /// A test frame: pseudo-random bytes.
 fn pattern(len: usize) -> Vec<u8> {
     (0..len)
-        .map(|i| splitmix64(i as u64 / 8).to_le_bytes()[i % 8])
+        .map(|i| mix64(i as u64 / 8).to_le_bytes()[i % 8])
         .collect()
 }
 
@@ -219,10 +218,8 @@ fn percentile_us(sorted_ns: &[u64], p: f64) -> f64 {
 
 fn send_ipc(outbox: &FrameOutbox, frame: &[u8], header: FrameHeader) -> Result<()> {
     outbox
-        .send_with(frame.len(), |out: &mut [MaybeUninit<u8>]| {
-            for (o, s) in out.iter_mut().zip(frame) {
-                o.write(*s);
-            }
+        .send_with(frame.len(), |out: &mut [u8]| {
+            out.copy_from_slice(frame);
             let mut h = header;
             h.timestamp_ns = now_ns();
             Ok::<_, std::convert::Infallible>(h)

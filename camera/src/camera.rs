@@ -2,9 +2,8 @@
 
 use crate::CameraError;
 use crate::source::{FolderSource, FrameSet, FrameSource, OutputSpec, SimSource, check_waypoint};
-use messages::mission::{CameraSource, MissionFile};
 use messages::{CellId, FrameHeader, WIRE_VERSION, Waypoint};
-use std::mem::MaybeUninit;
+use mission::{CameraSource, MissionFile};
 use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
@@ -49,7 +48,7 @@ impl Camera {
         let source: Box<dyn FrameSource> = match c.source {
             CameraSource::Sim => {
                 // The planner's grid of the mission, so the target's cell is the planner's.
-                let grid = planner::setup::grid(m)?;
+                let grid = m.grid()?;
                 let target = grid.cell_at(m.world.target_x_m, m.world.target_y_m);
                 let target = CellId::try_from(target).map_err(|_| {
                     CameraError::Config(format!("target cell {target} does not fit a cell id"))
@@ -112,7 +111,7 @@ impl Camera {
     pub fn capture(
         &mut self,
         waypoint: &Waypoint,
-        out: &mut [MaybeUninit<u8>],
+        out: &mut [u8],
     ) -> Result<FrameHeader, CameraError> {
         let spec = self.source.spec();
         if out.len() != spec.frame_bytes() {

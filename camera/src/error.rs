@@ -40,7 +40,7 @@ pub enum CameraError {
     Config(String),
     /// The search area cannot be cut into cells (needed to find the target's cell).
     #[error("the search area cannot be cut into cells: {0}")]
-    Grid(#[from] planner::setup::SetupError),
+    Grid(#[from] mission::grid::GridError),
     /// A waypoint that cannot be flown to; the camera refuses it and goes on.
     #[error("waypoint {sequence} refused: {reason}")]
     BadWaypoint {

@@ -5,7 +5,7 @@
 use anyhow::Context;
 use camera::{Camera, node};
 use clap::Parser;
-use messages::mission::MissionFile;
+use mission::MissionFile;
 use std::path::PathBuf;
 
 /// Command line of the camera stage.
@@ -19,9 +19,11 @@ struct Args {
 
 fn main() -> anyhow::Result<()> {
     let args = Args::parse();
+    transport::init_logging();
+    let _stage = tracing::info_span!("camera").entered();
     let mission = MissionFile::load(&args.mission).context("cannot start the camera stage")?;
     let camera = Camera::from_mission(&mission).context("cannot set up the camera")?;
-    let stop = messages::services::stop_flag().context("cannot install the stop handler")?;
+    let stop = transport::stop_flag().context("cannot install the stop handler")?;
     node::run(&mission.vehicle, camera, stop).context("camera stage failed")?;
     Ok(())
 }

@@ -7,11 +7,11 @@
 
 use crate::source::check_waypoint;
 use crate::{Camera, CameraError};
-use messages::services::{Link, TransportError};
 use messages::{FrameHeader, Waypoint};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
+use transport::{Link, TransportError};
 
 /// Longest sleep on the waypoint event before the stop flag is looked at again.
 pub const WAIT: Duration = Duration::from_millis(200);
@@ -53,7 +53,7 @@ pub fn run(
     let waypoints = link.inbox::<Waypoint>()?;
     let frames = link.frame_outbox(len)?;
     let spec = camera.spec();
-    eprintln!(
+    tracing::info!(
         "ready: {}x{} {}, {len} bytes per frame, first frame sequence {}",
         spec.width,
         spec.height,
@@ -79,7 +79,7 @@ pub fn run(
         };
         if w.mission_over() {
             if !holding {
-                eprintln!("mission over (waypoint {}): holding", w.sequence);
+                tracing::info!("mission over (waypoint {}): holding", w.sequence);
                 holding = true;
             }
             continue;
@@ -95,7 +95,7 @@ pub fn run(
             Ok(()) => {
                 summary.frames += 1;
                 if let Some(h) = sent {
-                    eprintln!(
+                    tracing::debug!(
                         "frame {}: waypoint {} cell {} visit {} at t={:.1} s ({})",
                         h.sequence,
                         w.sequence,
@@ -109,14 +109,15 @@ pub fn run(
             Err(CameraError::Stopped { .. }) => break,
             Err(e @ CameraError::BadWaypoint { .. }) => {
                 summary.refused += 1;
-                eprintln!("{e}");
+                tracing::warn!("{e}");
             }
             Err(e) => return Err(e.into()),
         }
     }
-    eprintln!(
+    tracing::info!(
         "stopping: {} frames sent, {} waypoints refused",
-        summary.frames, summary.refused
+        summary.frames,
+        summary.refused
     );
     Ok(summary)
 }
@@ -130,7 +131,7 @@ fn newest_good(batch: Vec<Waypoint>, summary: &mut RunSummary) -> Option<Waypoin
             Ok(()) => newest = Some(w),
             Err(e) => {
                 summary.refused += 1;
-                eprintln!("{e}");
+                tracing::warn!("{e}");
             }
         }
     }

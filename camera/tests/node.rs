@@ -5,12 +5,12 @@ mod common;
 use camera::{Camera, node};
 use common::{TARGET_CELL, TempDir, mission, sim_world, waypoint};
 use iceoryx2::prelude::*;
-use messages::services::{FrameInbox, Link, Outbox, live_nodes};
 use messages::wire::WAYPOINT_MISSION_OVER;
 use messages::{FrameHeader, FrameRef, PixelFormat, Waypoint};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
+use transport::{FrameInbox, Link, Outbox, live_nodes};
 
 /// Sends `w` every 200 ms (the node may not be subscribed yet) until a frame for it arrives;
 /// returns its header and bytes.

@@ -7,7 +7,6 @@ use camera::{Camera, CameraError};
 use common::{CELLS, TARGET_CELL, TempDir, gray_png, mission, rgb_png, sim_world, waypoint};
 use messages::{FrameRef, PixelFormat, WIRE_VERSION};
 use std::collections::BTreeSet;
-use std::mem::MaybeUninit;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -16,14 +15,9 @@ const SIM_GRAY: &str = "source = \"sim\"\nwidth = 8\nheight = 6\nformat = \"gray
 
 /// Captures `w` into a fresh buffer and returns the header and the bytes.
 fn shoot(cam: &mut Camera, w: &messages::Waypoint) -> (messages::FrameHeader, Vec<u8>) {
-    let mut buf = vec![MaybeUninit::<u8>::uninit(); cam.frame_bytes()];
+    let mut buf = vec![0u8; cam.frame_bytes()];
     let h = cam.capture(w, &mut buf).expect("capture");
-    // SAFETY: `capture` succeeded, so it wrote every byte of the buffer.
-    let bytes = buf
-        .into_iter()
-        .map(|b| unsafe { b.assume_init() })
-        .collect();
-    (h, bytes)
+    (h, buf)
 }
 
 #[test]
@@ -210,7 +204,7 @@ fn a_wrong_buffer_or_bad_waypoint_is_refused() {
     let dir = TempDir::new("refuse");
     sim_world(&dir);
     let mut cam = Camera::from_mission(&mission(&dir, "t", SIM_GRAY, 1)).expect("camera");
-    let mut short = vec![MaybeUninit::<u8>::uninit(); cam.frame_bytes() - 1];
+    let mut short = vec![0u8; cam.frame_bytes() - 1];
     let e = cam
         .capture(&waypoint(1, 0, 0), &mut short)
         .expect_err("short buffer");
@@ -224,7 +218,7 @@ fn a_wrong_buffer_or_bad_waypoint_is_refused() {
         ),
         "{e:?}"
     );
-    let mut buf = vec![MaybeUninit::<u8>::uninit(); cam.frame_bytes()];
+    let mut buf = vec![0u8; cam.frame_bytes()];
     let mut w = waypoint(1, CELLS, 0);
     let e = cam
         .capture(&w, &mut buf)
@@ -266,7 +260,7 @@ fn sim_waits_the_scaled_flight_time_and_stops_on_request() {
         std::thread::sleep(Duration::from_millis(100));
         stop.store(true, Ordering::SeqCst);
     });
-    let mut buf = vec![MaybeUninit::<u8>::uninit(); cam.frame_bytes()];
+    let mut buf = vec![0u8; cam.frame_bytes()];
     let t = Instant::now();
     let e = cam
         .capture(&waypoint(2, 0, 0), &mut buf)

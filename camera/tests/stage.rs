@@ -4,10 +4,10 @@ mod common;
 
 use common::{TARGET_CELL, TempDir, mission, sim_world, waypoint};
 use messages::Waypoint;
-use messages::services::{Link, live_nodes};
 use std::io::Read;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
+use transport::{Link, live_nodes};
 
 #[test]
 fn the_binary_answers_a_waypoint_and_exits_cleanly_on_sigterm() {
@@ -54,7 +54,8 @@ fn the_binary_answers_a_waypoint_and_exits_cleanly_on_sigterm() {
     let header = got_frame.unwrap_or_else(|| panic!("no frame; log:\n{log}"));
     assert_eq!((header.waypoint_sequence, header.cell), (1, TARGET_CELL));
     assert!(exit.success(), "{exit:?}; log:\n{log}");
-    assert!(log.starts_with("ready: 8x6 Gray8"), "{log}");
+    let first = log.lines().next().unwrap_or_default();
+    assert!(first.contains("INFO camera: ready: 8x6 Gray8"), "{log}");
     assert!(log.contains("stopping:"), "{log}");
     assert_eq!(live_nodes(&vehicle).expect("nodes"), Vec::<String>::new());
 }

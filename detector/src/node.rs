@@ -11,12 +11,12 @@
 //! iceoryx2 ports are not `Send`: open and run a [`Stage`] on the same thread.
 
 use crate::{Detector, DetectorError, DetectorOptions, FrameVerdict};
-use messages::mission::MissionFile;
-use messages::services::{FrameInbox, Link, Outbox, TransportError};
 use messages::{Detection, FrameError, FrameHeader, FrameRef, PixelFormat, WIRE_VERSION};
+use mission::MissionFile;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
+use transport::{FrameInbox, Link, Outbox, TransportError};
 
 /// How long one wait for a frame lasts before the stop flag is looked at again.
 pub const WAIT: Duration = Duration::from_millis(200);
@@ -27,9 +27,6 @@ pub const STAGE_NAME: &str = "detector";
 /// Why the stage could not start or had to stop.
 #[derive(Debug, thiserror::Error)]
 pub enum NodeError {
-    /// The mission's camera format is not one the stage knows.
-    #[error("camera format {0:?} is not gray8 or rgb8")]
-    CameraFormat(String),
     /// The model could not be loaded or run.
     #[error(transparent)]
     Detector(#[from] DetectorError),
@@ -64,15 +61,6 @@ pub struct NodeConfig {
     pub frame: ExpectedFrame,
 }
 
-/// The pixel format a mission's `camera.format` names.
-pub fn camera_format(name: &str) -> Result<PixelFormat, NodeError> {
-    match name {
-        "gray8" => Ok(PixelFormat::Gray8),
-        "rgb8" => Ok(PixelFormat::Rgb8),
-        other => Err(NodeError::CameraFormat(other.to_owned())),
-    }
-}
-
 impl NodeConfig {
     /// The stage's settings from a loaded (checked) mission.
     pub fn from_mission(m: &MissionFile) -> Result<Self, NodeError> {
@@ -84,7 +72,7 @@ impl NodeConfig {
             frame: ExpectedFrame {
                 width: m.camera.width,
                 height: m.camera.height,
-                format: camera_format(&m.camera.format)?,
+                format: m.camera.format.pixel_format(),
             },
         })
     }
@@ -315,7 +303,7 @@ impl Stage {
             Ok(f) => f,
             Err(why) => {
                 self.stats.refused += 1;
-                eprintln!("refused frame {}: {why}", header.sequence);
+                tracing::warn!("refused frame {}: {why}", header.sequence);
                 return Ok(());
             }
         };
@@ -329,7 +317,7 @@ impl Stage {
         if verdict.positive {
             self.stats.positive += 1;
             let t = verdict.tile;
-            eprintln!(
+            tracing::debug!(
                 "frame {} cell {}: {} {:.2} in tile ({}, {}) {}x{}",
                 header.sequence,
                 header.cell,
@@ -457,12 +445,5 @@ mod tests {
         assert_eq!((d.score, d.threshold), (0.8, 0.5));
         assert_eq!(d.model_id(), "sar");
         assert_eq!(d.version, WIRE_VERSION);
-    }
-
-    #[test]
-    fn camera_format_names() {
-        assert_eq!(camera_format("gray8").ok(), Some(PixelFormat::Gray8));
-        assert_eq!(camera_format("rgb8").ok(), Some(PixelFormat::Rgb8));
-        assert!(camera_format("yuv").is_err());
     }
 }

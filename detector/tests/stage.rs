@@ -3,20 +3,18 @@
 //! (`. scripts/setup.sh`).
 
 use detector::node::{ExpectedFrame, NodeConfig, NodeStats, Stage};
-use messages::services::{Link, live_nodes};
 use messages::{Detection, FrameHeader, PixelFormat};
 use std::convert::Infallible;
 use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
+use transport::{Link, live_nodes};
 
-fn send(outbox: &messages::services::FrameOutbox, header: FrameHeader, px: &[u8]) {
+fn send(outbox: &transport::FrameOutbox, header: FrameHeader, px: &[u8]) {
     outbox
         .send_with(px.len(), |buf| {
-            for (d, s) in buf.iter_mut().zip(px) {
-                d.write(*s);
-            }
+            buf.copy_from_slice(px);
             Ok::<_, Infallible>(header)
         })
         .expect("transport")

@@ -2,7 +2,7 @@
 //! according to its policy, shows the mission's progress, and stops every stage cleanly when
 //! the mission ends or on Ctrl-C.
 //!
-//! Before anything starts, the mission file is checked ([`messages::mission::MissionFile`]),
+//! Before anything starts, the mission file is checked ([`mission::MissionFile`]),
 //! the mission is set up as the planner will fly it ([`planner::setup::vehicle_setup`]), the
 //! frames in flight are checked to fit `/dev/shm`, and what dead nodes of earlier runs left in
 //! shared memory is removed.
@@ -11,15 +11,15 @@ pub mod policy;
 pub mod process;
 pub mod supervise;
 
-use messages::services::{FRAME_SUBSCRIBERS, MAX_PUBLISHERS, frame_shm_bytes};
 use std::path::Path;
+use transport::{FRAME_SUBSCRIBERS, MAX_PUBLISHERS, frame_shm_bytes};
 
 /// Why a mission cannot start.
 #[derive(Debug, thiserror::Error)]
 pub enum LaunchError {
     /// The mission file is bad.
     #[error(transparent)]
-    Mission(#[from] messages::mission::MissionError),
+    Mission(#[from] mission::MissionError),
     /// The mission cannot be set up.
     #[error("mission file {path}: {source}")]
     Setup {
@@ -53,7 +53,7 @@ pub enum LaunchError {
     Spawn(#[from] process::SpawnError),
     /// Shared memory could not be cleaned or watched.
     #[error(transparent)]
-    Transport(#[from] messages::services::TransportError),
+    Transport(#[from] transport::TransportError),
     /// The output folder of an ended mission could not be set aside.
     #[error("cannot set aside {path} of the ended mission: {reason}")]
     Output {

@@ -2,7 +2,7 @@
 //! with a budget of restarts and an exponential back-off, in the manner of dora-rs's
 //! `restart_policy` / `max_restarts` and ROS 2 launch's `respawn` / `respawn_delay`.
 
-use messages::mission::{RestartPolicy, StageConfig};
+use mission::{RestartPolicy, StageConfig};
 use std::time::Duration;
 
 /// How a stage's process ended.
@@ -74,7 +74,7 @@ pub fn decide(config: &StageConfig, exit: Exit, restarts: u32) -> Decision {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use messages::mission::Scheduling;
+    use mission::Scheduling;
 
     fn stage(restart: RestartPolicy) -> StageConfig {
         StageConfig {

@@ -2,7 +2,7 @@
 //! death tied to launch's (Linux `PR_SET_PDEATHSIG`, so no stage outlives a killed launch), and
 //! a clean stop (SIGTERM, a grace period, then SIGKILL).
 
-use messages::mission::Scheduling;
+use mission::Scheduling;
 use std::io::{BufRead, BufReader, Read};
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
@@ -87,25 +87,40 @@ fn forward(stage: String, from: impl Read + Send + 'static, log: Sender<Output>)
     });
 }
 
-/// Starts `program args…` for `stage` at niceness `nice` under `scheduling`, its output sent
-/// as prefixed lines to `log`. The child is killed by the kernel if launch dies, and gets its
-/// own process group.
+/// How launch runs a stage's process.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ProcessSettings {
+    /// Niceness, 0..=19.
+    pub nice: i32,
+    /// Linux scheduling policy.
+    pub scheduling: Scheduling,
+    /// The stage's `RUST_LOG` (its log level).
+    pub log_filter: String,
+}
+
+/// Starts `program args…` for `stage` with `settings` (niceness, scheduling, log level), its
+/// output sent as prefixed lines to `log`. The child is killed by the kernel if launch dies,
+/// and gets its own process group.
 pub fn spawn(
     stage: &str,
     program: &Path,
     args: &[String],
-    (nice, scheduling): (i32, Scheduling),
+    settings: &ProcessSettings,
     log: &Sender<Output>,
 ) -> Result<Child, SpawnError> {
+    let (nice, scheduling) = (settings.nice, settings.scheduling);
     let mut cmd = Command::new(program);
     cmd.args(args)
+        .env("RUST_LOG", &settings.log_filter)
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .process_group(0);
     let idle = scheduling == Scheduling::Idle;
-    // SAFETY: prctl, setpriority and sched_setscheduler are plain system calls, safe between
-    // fork and exec; the closure touches no memory of the parent.
+    // SAFETY: prctl, setpriority, sched_setscheduler and getppid are async-signal-safe system
+    // calls, and the closure neither allocates nor takes a lock (its errors are raw OS error
+    // codes, which `io::Error` holds without a heap allocation), so it is sound between fork
+    // and exec in a threaded process.
     unsafe {
         cmd.pre_exec(move || {
             if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM as libc::c_ulong) != 0 {
@@ -118,11 +133,10 @@ pub fn spawn(
             if idle && libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) != 0 {
                 return Err(std::io::Error::last_os_error());
             }
-            // If launch died between fork and prctl, the signal would never come.
+            // If launch died between fork and prctl, the signal would never come: give up
+            // (ESRCH, "no such process": the parent is gone, nobody reads the error).
             if libc::getppid() == 1 {
-                return Err(std::io::Error::other(
-                    "launch exited while starting the stage",
-                ));
+                return Err(std::io::Error::from_raw_os_error(libc::ESRCH));
             }
             Ok(())
         });
@@ -179,10 +193,15 @@ mod tests {
     use std::sync::mpsc::channel;
 
     /// Starts `sleep` the way launch starts a stage and reads back how the kernel schedules it.
-    fn started_as(cpu: (i32, Scheduling)) -> (libc::c_int, libc::c_int) {
+    fn started_as((nice, scheduling): (i32, Scheduling)) -> (libc::c_int, libc::c_int) {
         let (log, _lines) = channel();
-        let child =
-            spawn("test", Path::new("sleep"), &["5".into()], cpu, &log).expect("sleep starts");
+        let settings = ProcessSettings {
+            nice,
+            scheduling,
+            log_filter: "info".into(),
+        };
+        let child = spawn("test", Path::new("sleep"), &["5".into()], &settings, &log)
+            .expect("sleep starts");
         let pid = child.id() as libc::pid_t;
         // SAFETY: plain queries of a child we own and have not reaped.
         let (policy, nice) = unsafe {

@@ -7,13 +7,12 @@
 //! is due.
 
 use crate::policy::{Decision, Exit, decide};
-use crate::process::{Output, resolve, spawn, stop_all};
+use crate::process::{Output, ProcessSettings, resolve, spawn, stop_all};
 use crate::{LaunchError, check_shared_memory, free_bytes};
 use indicatif::{ProgressBar, ProgressStyle};
-use messages::mission::{MissionFile, Scheduling};
-use messages::services::{Link, clean_dead_nodes, live_nodes};
 use messages::{MissionState, MissionStatus};
-use planner::node::MissionResult;
+use mission::MissionFile;
+use mission::result::MissionResult;
 use planner::setup::vehicle_setup;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -22,6 +21,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, Sender, channel};
 use std::time::{Duration, Instant};
+use transport::{Link, clean_dead_nodes, live_nodes};
 
 /// How a supervised mission ended.
 #[derive(Debug)]
@@ -179,7 +179,7 @@ fn watch_status(
 struct Stage {
     program: PathBuf,
     args: Vec<String>,
-    cpu: (i32, Scheduling),
+    settings: ProcessSettings,
     child: Option<Child>,
     restarts: u32,
     started: Instant,
@@ -213,14 +213,20 @@ pub fn run(prepared: Prepared, options: &Options) -> Result<Outcome, LaunchError
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
 
+    // RUST_LOG where launch runs overrides the mission's level for every stage.
+    let log_filter = std::env::var("RUST_LOG").unwrap_or_else(|_| mission.log.name().to_owned());
     let mut stages: BTreeMap<String, Stage> = BTreeMap::new();
     for name in mission.stage_names() {
         let cfg = &mission.stages[name];
         let mut args = vec!["--mission".to_owned(), path.display().to_string()];
         args.extend(cfg.args.iter().cloned());
         let program = resolve(name, &cfg.command)?;
-        let cpu = (cfg.nice, cfg.scheduling);
-        let child = spawn(name, &program, &args, cpu, &log_tx)?;
+        let settings = ProcessSettings {
+            nice: cfg.nice,
+            scheduling: cfg.scheduling,
+            log_filter: log_filter.clone(),
+        };
+        let child = spawn(name, &program, &args, &settings, &log_tx)?;
         say(
             &bar,
             format!("[launch] started {name} (pid {})", child.id()),
@@ -230,7 +236,7 @@ pub fn run(prepared: Prepared, options: &Options) -> Result<Outcome, LaunchError
             Stage {
                 program,
                 args,
-                cpu,
+                settings,
                 child: Some(child),
                 restarts: 0,
                 started: Instant::now(),
@@ -296,7 +302,7 @@ fn supervise(
             let Some(stage) = stages.get_mut(&name) else {
                 continue;
             };
-            match spawn(&name, &stage.program, &stage.args, stage.cpu, log_tx) {
+            match spawn(&name, &stage.program, &stage.args, &stage.settings, log_tx) {
                 Ok(child) => {
                     say(
                         bar,

@@ -5,11 +5,13 @@
 //! has no implicit padding and holds only plain integers, so any bit pattern read from shared
 //! memory is a valid value; the pixel format is kept as a raw `u32` and checked by
 //! [`FrameHeader::format`], never transmuted into the enum.
+//!
+//! This crate is data only: how the types travel is the `transport` crate's (iceoryx2), what a
+//! mission file says is the `mission` crate's. It takes from iceoryx2 only the marker trait
+//! (and its derive) that a shared-memory type must implement.
 
 #![warn(missing_docs)]
 
-pub mod mission;
-pub mod services;
 pub mod wire;
 
 pub use wire::{
@@ -17,9 +19,31 @@ pub use wire::{
     SnapshotHeader, Waypoint,
 };
 
-use iceoryx2::prelude::ZeroCopySend;
+use iceoryx2_bb_derive_macros::ZeroCopySend;
+use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 use serde::{Deserialize, Serialize};
 use std::fmt;
+
+/// A vehicle id that cannot name the vehicle's services (`drone/<vehicle>/<topic>`).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "vehicle id {0:?} is not valid: use 1 to 64 letters, digits, '-' or '_' (it names the shared-memory services)"
+)]
+pub struct VehicleIdError(pub String);
+
+/// Checks that `id` may name a vehicle's services and zenoh keys.
+pub fn validate_vehicle_id(id: &str) -> Result<(), VehicleIdError> {
+    let ok = !id.is_empty()
+        && id.len() <= 64
+        && id
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_');
+    if ok {
+        Ok(())
+    } else {
+        Err(VehicleIdError(id.to_owned()))
+    }
+}
 
 /// Pixel formats a camera may send. The discriminant is the wire value in [`FrameHeader`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]

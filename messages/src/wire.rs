@@ -8,7 +8,9 @@
 //! memory is a valid value.
 
 use crate::{CellId, WIRE_VERSION};
-use iceoryx2::prelude::ZeroCopySend;
+use iceoryx2_bb_derive_macros::ZeroCopySend;
+use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
+use serde::{Deserialize, Serialize};
 
 /// Bit of [`Waypoint::flags`]: the mission is over, hold position (no photo is wanted).
 pub const WAYPOINT_MISSION_OVER: u32 = 1;
@@ -162,8 +164,10 @@ pub struct MapChange {
     pub cell: CellId,
 }
 
-/// How a mission stands, as [`MissionStatus::state`] carries it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// How a mission stands, as [`MissionStatus::state`] carries it (and, by its lower-case
+/// [`MissionState::name`], the ground link's JSON).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
 #[repr(u32)]
 pub enum MissionState {
     /// Searching.

@@ -2,8 +2,8 @@
 //! (63 × 84 = 5,292 cells) and on a 1,000 × 1,000 grid.
 
 use criterion::{Criterion, criterion_group, criterion_main};
+use mission::grid::Grid;
 use planner::belief::SensorModel;
-use planner::grid::Grid;
 use planner::planners::{Kinematics, PlannerKind, SearchState};
 use planner::prior::{MixtureDraw, Prior};
 use rand::SeedableRng;

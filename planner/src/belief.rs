@@ -10,9 +10,9 @@
 //! update, so a recomputation is due only after millions of ordinary updates or after one update
 //! that removed almost all the mass: amortised O(1).
 
-use crate::grid::{CellId, Grid};
 use crate::prior::Prior;
 use crate::pyramid::Pyramid;
+use mission::grid::{CellId, Grid};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 

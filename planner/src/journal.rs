@@ -1,6 +1,6 @@
 //! The planner's append-only journal of applied observations and verdicts, one JSON line per
 //! [`LookRecord`], synced to disk before the record takes effect, so that a restarted planner
-//! rebuilds its state by replaying it ([`crate::mission::OnlineMission::replay`]).
+//! rebuilds its state by replaying it ([`crate::online::OnlineMission::replay`]).
 //!
 //! The first line names the journal format and a fingerprint of the mission it belongs to, so
 //! a journal of another mission is refused instead of replayed. A last line without its
@@ -8,7 +8,7 @@
 //! it is dropped, the file is cut back to the last whole line, and the caller is told. A
 //! malformed whole line is an error that names the line.
 
-use crate::mission::LookRecord;
+use crate::online::LookRecord;
 use serde::{Deserialize, Serialize};
 use std::fs::{File, OpenOptions};
 use std::io::{Read, Write};
@@ -194,7 +194,7 @@ impl Journal {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::mission::Verdict;
+    use crate::online::Verdict;
 
     fn temp(name: &str) -> PathBuf {
         let dir = std::env::temp_dir().join(format!("journal-{}-{name}", std::process::id()));

@@ -9,25 +9,24 @@
 //! waypoint again (the camera re-captures the same deterministic frame), so a camera or detector
 //! that died with the look in hand costs one re-request, never a lost or doubled observation.
 
-use crate::grid::CellId;
 use crate::journal::{Journal, JournalError};
-use crate::mission::{
+use crate::online::{
     AlertStatus, GroundCommand, LookRecord, ObservationError, OnlineMission, PlannedLook,
     PriorUpdate, Verdict,
 };
 use crate::setup::{SetupError, vehicle_setup};
-use crate::sim::MissionEnd;
-use messages::mission::{GroundCheck, MissionError, MissionFile};
-use messages::services::{Inbox, Link, Outbox, SnapshotOutbox, TransportError, stop_flag};
 use messages::wire::{AlertCode, CommandCode, NO_CELL, ReplyCode, WAYPOINT_MISSION_OVER};
 use messages::{
     AlertEvent, Command, CommandReply, Detection, MapChange, MissionState, MissionStatus,
     SnapshotHeader, WIRE_VERSION, Waypoint,
 };
-use serde::{Deserialize, Serialize};
+use mission::grid::CellId;
+use mission::result::{InFlightRates, LoopTiming, MissionEnd, MissionResult};
+use mission::{GroundCheck, MissionError, MissionFile};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
+use transport::{Inbox, Link, Outbox, SnapshotOutbox, TransportError, stop_flag};
 
 /// Why the planner stage stopped with an error.
 #[derive(Debug, thiserror::Error)]
@@ -62,141 +61,30 @@ pub enum StageError {
     },
 }
 
-/// The detector's errors measured in flight against the simulated world's truth.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct InFlightRates {
-    /// Photos of the target's cell.
-    pub target_looks: u64,
-    /// Of those, how many the detector missed.
-    pub missed: u64,
-    /// Photos of empty cells.
-    pub empty_looks: u64,
-    /// Of those, how many the detector reported as a target.
-    pub false_alarms: u64,
-    /// missed / target_looks (NaN-free: 0 when no target look).
-    pub e_d: f64,
-    /// false_alarms / empty_looks.
-    pub e_f: f64,
-}
-
-impl InFlightRates {
-    /// Counts the journal's looks against the target cell.
-    pub fn from_records(records: &[LookRecord], target: CellId) -> InFlightRates {
-        let mut r = InFlightRates::default();
-        for rec in records {
-            if let LookRecord::Look { cell, detected, .. } = *rec {
-                if cell == target {
-                    r.target_looks += 1;
-                    r.missed += u64::from(!detected);
-                } else {
-                    r.empty_looks += 1;
-                    r.false_alarms += u64::from(detected);
-                }
+/// The detector's in-flight rates: the journal's looks counted against the target cell.
+pub fn in_flight_rates(records: &[LookRecord], target: CellId) -> InFlightRates {
+    let mut r = InFlightRates::default();
+    for rec in records {
+        if let LookRecord::Look { cell, detected, .. } = *rec {
+            if cell == target {
+                r.target_looks += 1;
+                r.missed += u64::from(!detected);
+            } else {
+                r.empty_looks += 1;
+                r.false_alarms += u64::from(detected);
             }
         }
-        let ratio = |a: u64, b: u64| if b == 0 { 0.0 } else { a as f64 / b as f64 };
-        r.e_d = ratio(r.missed, r.target_looks);
-        r.e_f = ratio(r.false_alarms, r.empty_looks);
-        r
     }
-}
-
-/// Wall-clock timing of the loop per cell, measured by this planner process (a restarted
-/// planner times only the looks after its restart). Not part of the mission's course.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct LoopTiming {
-    /// Looks timed.
-    pub looks: usize,
-    /// Frame published → detection → map updated → next waypoint published, median, ms.
-    pub loop_median_ms: f64,
-    /// The same, 99th percentile, ms.
-    pub loop_p99_ms: f64,
-    /// The detector's own time per frame (receive → publish: tiling, inference), median, ms.
-    pub detector_median_ms: f64,
-    /// The loop less the detector's time: IPC, journal, update and planning, median, ms.
-    pub overhead_median_ms: f64,
-    /// The same, 99th percentile, ms.
-    pub overhead_p99_ms: f64,
-}
-
-impl LoopTiming {
-    /// Summarises `(loop, detector)` durations in nanoseconds.
-    pub fn from_samples(samples: &[(u64, u64)]) -> LoopTiming {
-        let quantile = |mut v: Vec<u64>, q: f64| -> f64 {
-            if v.is_empty() {
-                return 0.0;
-            }
-            v.sort_unstable();
-            let i = ((v.len() - 1) as f64 * q).round() as usize;
-            v[i] as f64 / 1e6
-        };
-        let loops: Vec<u64> = samples.iter().map(|s| s.0).collect();
-        let det: Vec<u64> = samples.iter().map(|s| s.1).collect();
-        let over: Vec<u64> = samples.iter().map(|s| s.0.saturating_sub(s.1)).collect();
-        LoopTiming {
-            looks: samples.len(),
-            loop_median_ms: quantile(loops.clone(), 0.5),
-            loop_p99_ms: quantile(loops, 0.99),
-            detector_median_ms: quantile(det, 0.5),
-            overhead_median_ms: quantile(over.clone(), 0.5),
-            overhead_p99_ms: quantile(over, 0.99),
-        }
-    }
+    let ratio = |a: u64, b: u64| if b == 0 { 0.0 } else { a as f64 / b as f64 };
+    r.e_d = ratio(r.missed, r.target_looks);
+    r.e_f = ratio(r.false_alarms, r.empty_looks);
+    r
 }
 
 fn wall_ns() -> u64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_nanos() as u64)
-}
-
-/// What the planner stage writes when the mission ends (`<output>/result.json`).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct MissionResult {
-    /// The vehicle.
-    pub vehicle: String,
-    /// The planner flown.
-    pub planner: String,
-    /// How it ended.
-    pub end: MissionEnd,
-    /// Whether the target was found.
-    pub found: bool,
-    /// The target's cell in the simulated world.
-    pub target_cell: CellId,
-    /// Where it was found (its column and row), if found.
-    pub found_col_row: Option<(usize, usize)>,
-    /// Where it was found, local metres, if found.
-    pub found_xy_m: Option<(f64, f64)>,
-    /// Where it was found, WGS84 degrees, if found and the area has an origin.
-    pub found_lat_lon: Option<(f64, f64)>,
-    /// Mission clock at the end, seconds.
-    pub time_s: f64,
-    /// Propulsion energy, joules.
-    pub energy_j: f64,
-    /// Photos taken (applied looks).
-    pub looks: u64,
-    /// False alarms rejected by the ground.
-    pub false_alarms: u32,
-    /// Every cell photographed, in order.
-    pub visited: Vec<CellId>,
-    /// The final probability map, one value per cell.
-    pub final_map: Vec<f64>,
-    /// The detector's errors measured in this flight.
-    pub in_flight: InFlightRates,
-    /// The model card's rates, which the planner assumed.
-    pub card_e_d: f64,
-    /// The model card's false-alarm rate.
-    pub card_e_f: f64,
-    /// Wall-clock timing of the loop per cell.
-    pub timing: LoopTiming,
-}
-
-impl MissionResult {
-    /// Reads a result file.
-    pub fn load(path: &Path) -> Result<MissionResult, String> {
-        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-        serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))
-    }
 }
 
 fn state_of(end: Option<MissionEnd>) -> MissionState {
@@ -280,7 +168,7 @@ pub fn result(
         false_alarms: mission.false_alarms(),
         visited: mission.path().to_vec(),
         final_map: mission.belief().probabilities(),
-        in_flight: InFlightRates::from_records(records, target),
+        in_flight: in_flight_rates(records, target),
         card_e_d: card.0,
         card_e_f: card.1,
         timing: LoopTiming::default(),
@@ -490,13 +378,13 @@ impl Stage {
             }
             Ok(Some(command)) => match self.mission.command_record(c.id, &command) {
                 Ok(Some(record)) => {
-                    eprintln!("ground command {}: {command:?}", c.id);
+                    tracing::info!("ground command {}: {command:?}", c.id);
                     self.apply(record)?;
                     reply(ReplyCode::Applied, "")
                 }
                 Ok(None) => reply(ReplyCode::Duplicate, "applied before"),
                 Err(refused) => {
-                    eprintln!("ground command {} refused: {refused}", c.id);
+                    tracing::warn!("ground command {} refused: {refused}", c.id);
                     reply(ReplyCode::Refused, &refused.to_string())
                 }
             },
@@ -524,7 +412,7 @@ pub fn run(mission_path: &Path) -> Result<StageExit, StageError> {
     let journal_path = out.journal();
     let (journal, recovered) = Journal::open(&journal_path, &setup.fingerprint)?;
     if recovered.dropped_tail_bytes > 0 {
-        eprintln!(
+        tracing::warn!(
             "journal: dropped a torn last line of {} bytes (never acknowledged); its look will be asked for again",
             recovered.dropped_tail_bytes
         );
@@ -539,7 +427,7 @@ pub fn run(mission_path: &Path) -> Result<StageExit, StageError> {
             })?;
     }
     if !recovered.records.is_empty() {
-        eprintln!(
+        tracing::info!(
             "resumed from the journal: {} looks applied, at t = {:.0} s",
             mission.looks(),
             mission.clock().time_s
@@ -622,9 +510,10 @@ pub fn run(mission_path: &Path) -> Result<StageExit, StageError> {
                 } else {
                     Verdict::Rejected
                 };
-                eprintln!(
+                tracing::info!(
                     "ground check of look {} at cell {}: {verdict:?}",
-                    look.sequence, look.cell
+                    look.sequence,
+                    look.cell
                 );
                 stage.apply(LookRecord::Verdict {
                     sequence: look.sequence,
@@ -642,7 +531,7 @@ pub fn run(mission_path: &Path) -> Result<StageExit, StageError> {
                 }
             };
             if since.elapsed() >= verdict_wait {
-                eprintln!(
+                tracing::warn!(
                     "no word from the ground on look {} within {} ms: searching on, the alert stays open",
                     look.sequence,
                     verdict_wait.as_millis()
@@ -670,7 +559,7 @@ pub fn run(mission_path: &Path) -> Result<StageExit, StageError> {
         };
         if due {
             if matches!(last_sent, Some((seq, _)) if seq == look.sequence) {
-                eprintln!(
+                tracing::warn!(
                     "no detection for look {} within {} ms: sending its waypoint again",
                     look.sequence,
                     rerequest.as_millis()
@@ -693,9 +582,10 @@ pub fn run(mission_path: &Path) -> Result<StageExit, StageError> {
         stage.ports.detections.wait(timeout)?;
         for d in stage.ports.detections.drain()? {
             if d.version != WIRE_VERSION {
-                eprintln!(
+                tracing::warn!(
                     "refused detection of frame {}: wire version {} (expected {WIRE_VERSION})",
-                    d.frame_sequence, d.version
+                    d.frame_sequence,
+                    d.version
                 );
                 continue;
             }
@@ -710,7 +600,7 @@ pub fn run(mission_path: &Path) -> Result<StageExit, StageError> {
                     })?;
                     timed = Some((d.capture_timestamp_ns, d.latency_ns));
                 }
-                Err(e) => eprintln!("refused detection of frame {}: {e}", d.frame_sequence),
+                Err(e) => tracing::warn!("refused detection of frame {}: {e}", d.frame_sequence),
             }
         }
     }

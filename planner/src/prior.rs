@@ -2,7 +2,7 @@
 //! mixture, or a raster read from a grayscale PNG or a CSV file. Every prior is normalised to
 //! Σ p_i = 1 and checked: a NaN, a negative value, an all-zero map or a wrong size is refused.
 
-use crate::grid::Grid;
+use mission::grid::Grid;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -265,7 +265,7 @@ impl Prior {
         raster.resample(grid, &source_name)
     }
 
-    /// The probability of each cell, indexed by [`crate::grid::CellId`].
+    /// The probability of each cell, indexed by [`mission::grid::CellId`].
     pub fn probabilities(&self) -> &[f64] {
         &self.probabilities
     }

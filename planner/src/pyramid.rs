@@ -4,7 +4,7 @@
 //! block?" or "what is the best cell below it?" in O(1) and search the map best-first from the
 //! top without a pass over all cells.
 
-use crate::grid::{CellId, Grid};
+use mission::grid::{CellId, Grid};
 
 /// Sums and maxima of weights over 2^k × 2^k blocks, for every k up to one block covering
 /// the grid.

@@ -1,4 +1,4 @@
-//! From a mission file ([`messages::mission::MissionFile`]) to what the planner flies: the
+//! From a mission file ([`mission::MissionFile`]) to what the planner flies: the
 //! grid, the prior, the planner, the sensor model the model card gives, the mission's limits,
 //! and the simulated world's target cell. Used by the planner stage, by `launch` to refuse a
 //! mission that cannot fly before anything starts, and by tests that fly the same mission in
@@ -6,13 +6,13 @@
 
 use crate::belief::{SensorError, SensorModel};
 use crate::energy::{FlightEnergy, PowerModel};
-use crate::grid::{AreaSpec, CellId, GeoOrigin, Grid, GridError};
-use crate::mission::MissionSpec;
+use crate::online::MissionParams;
+use crate::online::MissionSpec;
 use crate::planners::{Kinematics, PlannerKind};
 use crate::prior::{Gaussian2, MixtureSpec, Prior, PriorError};
-use crate::sim::{MissionParams, mix64};
-use crate::study::start_cell;
-use messages::mission::{MissionFile, PriorConfig};
+use mission::grid::{CellId, Grid, GridError, start_cell};
+use mission::mix64;
+use mission::{MissionFile, PlannerChoice, PriorConfig};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
@@ -73,26 +73,6 @@ pub fn card_rates(model: &Path) -> Result<CardRates, SetupError> {
     Ok(part.planner)
 }
 
-/// The grid of the mission's area.
-pub fn grid(mission: &MissionFile) -> Result<Grid, SetupError> {
-    let a = &mission.area;
-    let origin = match (a.origin_lat_deg, a.origin_lon_deg) {
-        (Some(lat_deg), Some(lon_deg)) => Some(GeoOrigin { lat_deg, lon_deg }),
-        _ => None,
-    };
-    Ok(AreaSpec {
-        width_m: a.width_m,
-        height_m: a.height_m,
-        altitude_m: a.altitude_m,
-        fov_x_deg: a.fov_x_deg,
-        fov_y_deg: a.fov_y_deg,
-        overlap_x: a.overlap_x,
-        overlap_y: a.overlap_y,
-        origin,
-    }
-    .grid()?)
-}
-
 /// The mission's prior on `grid`.
 pub fn prior(mission: &MissionFile, grid: &Grid) -> Result<Prior, SetupError> {
     Ok(match &mission.prior {
@@ -123,14 +103,14 @@ pub fn prior(mission: &MissionFile, grid: &Grid) -> Result<Prior, SetupError> {
 
 /// The planner the mission names (validated by the mission file).
 pub fn planner_kind(mission: &MissionFile) -> PlannerKind {
-    match mission.planner.kind.as_str() {
-        "naive" => PlannerKind::Naive,
-        "zigzag" => PlannerKind::Zigzag,
-        "windowing" => PlannerKind::Windowing {
+    match mission.planner.kind {
+        PlannerChoice::Naive => PlannerKind::Naive,
+        PlannerChoice::Zigzag => PlannerKind::Zigzag,
+        PlannerChoice::Windowing => PlannerKind::Windowing {
             w: mission.planner.window.unwrap_or(1),
         },
-        "lin-goodrich" => PlannerKind::lin_goodrich(),
-        _ => PlannerKind::gain_rate(),
+        PlannerChoice::LinGoodrich => PlannerKind::lin_goodrich(),
+        PlannerChoice::GainRate => PlannerKind::gain_rate(),
     }
 }
 
@@ -163,7 +143,7 @@ pub struct VehicleSetup {
 
 /// Builds the mission's set-up; fails with the reason when it cannot fly.
 pub fn vehicle_setup(mission: &MissionFile) -> Result<VehicleSetup, SetupError> {
-    let grid = grid(mission)?;
+    let grid = mission.grid()?;
     let prior = prior(mission, &grid)?;
     let card = card_rates(&mission.detector.model)?;
     let sensor = SensorModel::new(card.e_d, card.e_f).map_err(|source| SetupError::Sensor {

@@ -9,8 +9,8 @@
 //! - [`check_command`] checks a ground command's form, range and age before it reaches the
 //!   planner.
 
-use crate::wire::{AlertMsg, AlertState, CommandKind, CommandMsg, DetectionMsg, MapDelta};
 use base64::Engine;
+use groundlink::wire::{AlertMsg, AlertState, CommandKind, CommandMsg, DetectionMsg, MapDelta};
 use image::{ImageBuffer, Rgb, RgbImage};
 use messages::wire::{AlertCode, CommandCode};
 use messages::{
@@ -584,7 +584,7 @@ pub fn check_command(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::wire::PriorMsg;
+    use groundlink::wire::PriorMsg;
 
     #[test]
     fn the_mirror_follows_changes_and_its_deltas_rebuild_the_map() {

@@ -12,21 +12,20 @@ use crate::bridge::{
     AlertBook, BridgeError, CellPlace, CommandBounds, FrameStore, MapMirror, check_command,
     jpeg_with_tile,
 };
-use crate::ground::unix_ms;
-use crate::keys::{Topic, alive_key, key};
-use crate::session::{SessionError, open_session};
-use crate::wire::{
+use groundlink::keys::{Topic, alive_key, key};
+use groundlink::session::{SessionError, open_session};
+use groundlink::unix_ms;
+use groundlink::wire::{
     CatchUp, CommandMsg, DetectionMsg, GridInfo, PoseMsg, ReplyMsg, ReplyOutcome, StatusMsg,
     WaypointMsg, ZENOH_WIRE_VERSION,
 };
-use messages::mission::{MissionError, MissionFile};
-use messages::services::{FrameSample, Link, TransportError, live_nodes, stop_flag};
 use messages::wire::{CommandCode, NO_CELL, ReplyCode};
 use messages::{
     AlertEvent, Command, CommandReply, Detection, MapChange, MissionState, MissionStatus,
     WIRE_VERSION, Waypoint,
 };
-use planner::grid::Grid;
+use mission::grid::Grid;
+use mission::{MissionError, MissionFile};
 use serde::Serialize;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
@@ -34,6 +33,7 @@ use std::sync::atomic::Ordering;
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
+use transport::{FrameSample, Link, TransportError, live_nodes, stop_flag};
 use zenoh::Wait;
 
 /// Why the telemetry stage stopped with an error.
@@ -47,7 +47,7 @@ pub enum StageError {
     NoTelemetry(String),
     /// The grid cannot be built.
     #[error("the mission's grid: {0}")]
-    Grid(String),
+    Grid(#[from] mission::grid::GridError),
     /// iceoryx2 failed.
     #[error(transparent)]
     Transport(#[from] TransportError),
@@ -83,7 +83,7 @@ struct Shared {
     status: Option<StatusMsg>,
     pose: Option<PoseMsg>,
     next: Option<WaypointMsg>,
-    alerts: Vec<crate::wire::AlertMsg>,
+    alerts: Vec<groundlink::wire::AlertMsg>,
     stages: Vec<String>,
 }
 
@@ -118,13 +118,11 @@ pub fn grid_info(grid: &Grid, mission: &MissionFile) -> GridInfo {
     }
 }
 
-/// The status message of a wire status.
-pub fn status_msg(vehicle: &str, s: &MissionStatus) -> StatusMsg {
-    StatusMsg {
+/// The status message of a wire status; `None` for a state value this version does not know.
+pub fn status_msg(vehicle: &str, s: &MissionStatus) -> Option<StatusMsg> {
+    Some(StatusMsg {
         vehicle: vehicle.to_owned(),
-        state: MissionState::from_raw(s.state)
-            .map_or("unknown", MissionState::name)
-            .to_owned(),
+        state: MissionState::from_raw(s.state)?,
         looks: s.looks,
         time_s: s.time_s,
         energy_j: s.energy_j,
@@ -133,7 +131,7 @@ pub fn status_msg(vehicle: &str, s: &MissionStatus) -> StatusMsg {
         false_alarms: s.false_alarms,
         found_cell: (s.found_cell != NO_CELL).then_some(s.found_cell),
         cells: s.cells,
-    }
+    })
 }
 
 fn finite(v: f64) -> Option<f64> {
@@ -152,7 +150,7 @@ pub fn run(mission_path: &Path) -> Result<(), StageError> {
         return Err(StageError::NoTelemetry(mission_path.display().to_string()));
     };
     let vehicle = mission.vehicle.clone();
-    let grid = planner::setup::grid(&mission).map_err(|e| StageError::Grid(e.to_string()))?;
+    let grid = mission.grid()?;
     let stop = stop_flag()?;
     let link = Link::open(&vehicle, "telemetry")?;
     // One wake-up: the planner's outputs (it publishes after every record). The rest is
@@ -192,7 +190,7 @@ pub fn run(mission_path: &Path) -> Result<(), StageError> {
 
     let (book, problems) = AlertBook::open(&vehicle, &mission.output.alerts())?;
     for p in problems {
-        eprintln!("alert store: kept aside an unreadable alert: {p}");
+        tracing::warn!("alert store: kept aside an unreadable alert: {p}");
     }
     let mut book = book;
     let shared = Arc::new(Mutex::new(Shared {
@@ -224,7 +222,7 @@ pub fn run(mission_path: &Path) -> Result<(), StageError> {
                     .wait(),
             };
             if let Err(e) = sent {
-                eprintln!("catch-up reply failed: {e}");
+                tracing::warn!("catch-up reply failed: {e}");
             }
         })
         .wait()
@@ -360,7 +358,7 @@ pub fn run(mission_path: &Path) -> Result<(), StageError> {
             if let Ok(mut s) = shared.lock() {
                 match s.mirror.load_snapshot(&h, &payload) {
                     Ok(()) => have_snapshot = true,
-                    Err(e) => eprintln!("refused a map snapshot: {e}"),
+                    Err(e) => tracing::warn!("refused a map snapshot: {e}"),
                 }
             }
             searched = h.searched;
@@ -382,7 +380,10 @@ pub fn run(mission_path: &Path) -> Result<(), StageError> {
             }
         }
         for st in statuses.drain()? {
-            let msg = status_msg(&vehicle, &st);
+            let Some(msg) = status_msg(&vehicle, &st) else {
+                tracing::warn!("refused a status with unknown state value {}", st.state);
+                continue;
+            };
             // Kept before it is sent, so a catch-up answered in between is never older than
             // a status the ground already has.
             if let Ok(mut s) = shared.lock() {
@@ -414,7 +415,7 @@ pub fn run(mission_path: &Path) -> Result<(), StageError> {
                         .ok()
                         .and_then(|v| v.get("id").and_then(serde_json::Value::as_u64))
                         .unwrap_or(0);
-                    eprintln!("refused an unreadable command: {e}");
+                    tracing::warn!("refused an unreadable command: {e}");
                     put(
                         &pub_reply,
                         &reply(
@@ -426,7 +427,7 @@ pub fn run(mission_path: &Path) -> Result<(), StageError> {
                 }
                 Ok(msg) => match check_command(&msg, &bounds, unix_ms()) {
                     Err(reason) => {
-                        eprintln!("refused command {}: {reason}", msg.id);
+                        tracing::warn!("refused command {}: {reason}", msg.id);
                         put(
                             &pub_reply,
                             &reply(msg.id, ReplyOutcome::Refused, Some(reason)),
@@ -522,7 +523,7 @@ fn on_detection(
         };
         let jpeg = frame.and_then(|(h, px)| {
             jpeg_with_tile(h, px, msg.tile)
-                .map_err(|e| eprintln!("alert photo: {e}"))
+                .map_err(|e| tracing::warn!("alert photo: {e}"))
                 .ok()
         });
         book.positive(msg, jpeg);
@@ -535,11 +536,11 @@ fn put<T: Serialize>(publisher: &zenoh::pubsub::Publisher<'_>, value: &T) {
     let bytes = match serde_json::to_vec(value) {
         Ok(b) => b,
         Err(e) => {
-            eprintln!("cannot encode a message for {}: {e}", publisher.key_expr());
+            tracing::warn!("cannot encode a message for {}: {e}", publisher.key_expr());
             return;
         }
     };
     if let Err(e) = publisher.put(bytes).wait() {
-        eprintln!("zenoh put on {} failed: {e}", publisher.key_expr());
+        tracing::warn!("zenoh put on {} failed: {e}", publisher.key_expr());
     }
 }

@@ -3,15 +3,15 @@
 //! runs `launch` on it, finds and kills stage processes, and checks that nothing is left
 //! behind. Every wait is bounded in time.
 
-pub mod ground;
+pub mod ground_team;
 
 use messages::FrameRef;
-use messages::mission::MissionFile;
+use mission::MissionFile;
+use mission::result::{MissionEnd, MissionResult};
 use planner::journal::Journal;
-use planner::mission::{LookRecord, OnlineMission, Verdict};
-use planner::node::{MissionResult, waypoint};
+use planner::node::waypoint;
+use planner::online::{LookRecord, OnlineMission, Verdict};
 use planner::setup::vehicle_setup;
-use std::mem::MaybeUninit;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::{Mutex, MutexGuard};
@@ -118,7 +118,7 @@ pub fn write_mission_with(name: &str, seed: u64, planner_extra: &str, extra: &st
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).expect("test folder");
     let repo = repo();
-    let h = planner::sim::mix64(seed ^ 0xA5A5);
+    let h = mission::mix64(seed ^ 0xA5A5);
     let tx = 20.0 + (h % 260) as f64;
     let ty = 20.0 + ((h >> 20) % 210) as f64;
     let bin = bin_dir();
@@ -214,7 +214,7 @@ pub fn fly_in_process(mission: &MissionFile, max_looks: u64) -> Reference {
         },
     )
     .expect("detector");
-    let mut buf = vec![MaybeUninit::<u8>::uninit(); cam.frame_bytes()];
+    let mut buf = vec![0u8; cam.frame_bytes()];
     while m.end().is_none() && m.looks() < max_looks {
         if let Some(look) = m.awaiting_verdict() {
             let v = if look.cell == target {
@@ -228,10 +228,7 @@ pub fn fly_in_process(mission: &MissionFile, max_looks: u64) -> Reference {
         let look = m.pending().expect("a look");
         let wp = waypoint(&m, &look, mission.area.altitude_m);
         let header = cam.capture(&wp, &mut buf).expect("capture");
-        // SAFETY: `capture` initialises every byte of the buffer.
-        let bytes: &[u8] =
-            unsafe { std::slice::from_raw_parts(buf.as_ptr().cast::<u8>(), buf.len()) };
-        let frame = FrameRef::new(header, bytes).expect("frame");
+        let frame = FrameRef::new(header, &buf).expect("frame");
         let verdict = det
             .classify_frame(&frame, mission.detector.tile_overlap)
             .expect("classify");
@@ -241,7 +238,7 @@ pub fn fly_in_process(mission: &MissionFile, max_looks: u64) -> Reference {
     Reference {
         visited: m.path().to_vec(),
         final_map: m.belief().probabilities(),
-        found: m.end() == Some(planner::sim::MissionEnd::Found),
+        found: m.end() == Some(MissionEnd::Found),
         time_s: m.clock().time_s,
         looks: m.looks(),
     }
@@ -406,7 +403,7 @@ pub fn assert_nothing_left(mission: &TestMission) {
         "stage processes survive: {:?}",
         pids_with(&mission.path.display().to_string(), None)
     );
-    let nodes = messages::services::live_nodes(&mission.file.vehicle).expect("node list");
+    let nodes = transport::live_nodes(&mission.file.vehicle).expect("node list");
     assert!(nodes.is_empty(), "live iceoryx2 nodes left: {nodes:?}");
 }
 
@@ -484,7 +481,7 @@ pub fn strike_points(seed: u64, looks: u64, kills: usize) -> Vec<usize> {
     let span = (looks as usize).max(2);
     (0..kills)
         .map(|k| {
-            let h = planner::sim::mix64(seed.wrapping_mul(31) ^ k as u64) as usize;
+            let h = mission::mix64(seed.wrapping_mul(31) ^ k as u64) as usize;
             1 + k * span / kills + h % (span / kills).max(1)
         })
         .collect()

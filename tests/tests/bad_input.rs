@@ -2,9 +2,9 @@
 //! key; a torn journal is recovered without losing an accepted observation; frames of the wrong
 //! size and detections for unknown looks or cells are refused while the mission goes on.
 
-use messages::services::Link;
 use messages::{Detection, FrameHeader, PixelFormat, WIRE_VERSION};
 use std::time::Duration;
+use transport::Link;
 use vehicle_tests::*;
 
 #[test]
@@ -76,10 +76,7 @@ fn bad_frames_and_detections_are_refused_and_the_mission_goes_on() {
         let link = Link::open(&m.file.vehicle, "intruder").expect("link");
         let frames = link.frame_outbox(320 * 256).expect("frames");
         frames
-            .send_with(320 * 256, |buf| {
-                for b in buf.iter_mut() {
-                    b.write(0);
-                }
+            .send_with(320 * 256, |_zeroed| {
                 let mut h = FrameHeader::packed(320, 256, PixelFormat::Gray8);
                 h.sequence = 1;
                 h.waypoint_sequence = 1;
@@ -108,8 +105,15 @@ fn bad_frames_and_detections_are_refused_and_the_mission_goes_on() {
     let code = running.wait(Duration::from_secs(120), &m);
     drop(intruder);
     let l = log(&m);
-    assert!(l.contains("[detector] refused frame"), "{l}");
-    assert!(l.contains("[planner] refused detection"), "{l}");
+    let logged = |stage: &str, what: &str| {
+        l.lines()
+            .any(|line| line.starts_with(stage) && line.contains(what))
+    };
+    assert!(logged("[detector]", "WARN detector: refused frame"), "{l}");
+    assert!(
+        logged("[planner]", "WARN planner: refused detection"),
+        "{l}"
+    );
     assert_eq!(code, 0, "{l}");
     let r = result(&m);
     assert_eq!(

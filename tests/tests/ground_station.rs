@@ -4,14 +4,14 @@
 //! Confirm ends the running mission, found. The ground's JSON log, its MCAP recording and its
 //! QGroundControl plan are written as it runs.
 
-#[path = "../../telemetry/tests/common/chrome.rs"]
+#[path = "../../ground/tests/common/chrome.rs"]
 #[allow(dead_code)]
 mod chrome;
 
-use planner::mission::{LookRecord, Verdict};
+use planner::online::{LookRecord, Verdict};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
-use vehicle_tests::ground::{free_port, telemetry_sections};
+use vehicle_tests::ground_team::{free_port, telemetry_sections};
 use vehicle_tests::*;
 
 /// A child process killed (SIGINT first, so it writes its files) when dropped.

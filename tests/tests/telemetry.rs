@@ -3,12 +3,13 @@
 //! applied once, the ground sees stages die and come back, and a telemetry that is killed or
 //! a ground that is gone loses no alert and never stops the search.
 
-use planner::mission::LookRecord;
-use planner::sim::MissionEnd;
+use ground::fleet::GroundEvent;
+use groundlink::unix_ms;
+use groundlink::wire::{AlertState, CommandKind, CommandMsg, MissionState, ReplyOutcome};
+use mission::result::MissionEnd;
+use planner::online::LookRecord;
 use std::time::{Duration, Instant};
-use telemetry::ground::{GroundEvent, unix_ms};
-use telemetry::wire::{AlertState, CommandKind, CommandMsg, ReplyOutcome};
-use vehicle_tests::ground::{TestGround, free_port, telemetry_sections};
+use vehicle_tests::ground_team::{TestGround, free_port, telemetry_sections};
 use vehicle_tests::*;
 
 const PREFIX: &str = "sartest";
@@ -191,7 +192,7 @@ fn the_ground_teams_verdicts_over_zenoh_fly_the_mission_of_the_simulated_team() 
 
     // What the ground drew matches the planner's final map and path.
     let seen = &g.fleet.vehicles[&vehicle];
-    assert_eq!(seen.state_str(), Some("found"));
+    assert_eq!(seen.state(), Some(MissionState::Found));
     assert_eq!(
         seen.path.iter().map(|&c| c as usize).collect::<Vec<_>>(),
         r.visited
@@ -226,7 +227,7 @@ fn without_a_ground_the_search_goes_on_and_alerts_wait_for_a_late_verdict() {
         text.replace("time_limit_s = 200000.0", "time_limit_s = 1500.0"),
     )
     .expect("mission");
-    m.file = messages::mission::MissionFile::load(&m.path).expect("mission");
+    m.file = mission::MissionFile::load(&m.path).expect("mission");
     let running = launch(&m);
     // Nobody answers: every positive look is deferred and the search goes on to its limit.
     let code = running.wait(Duration::from_secs(120), &m);

@@ -3,7 +3,6 @@
 use super::{FrameSet, FrameSource, OutputSpec, Shot, arrival_time_ns};
 use crate::CameraError;
 use messages::Waypoint;
-use std::mem::MaybeUninit;
 use std::sync::atomic::AtomicBool;
 
 /// Replays a folder's images in name order: waypoint sequence `s` (from 1) shows image
@@ -35,7 +34,7 @@ impl FrameSource for FolderSource {
     fn capture(
         &mut self,
         w: &Waypoint,
-        out: &mut [MaybeUninit<u8>],
+        out: &mut [u8],
         _stop: &AtomicBool,
     ) -> Result<Shot, CameraError> {
         let index = self.index(w.sequence);

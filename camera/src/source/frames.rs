@@ -1,12 +1,11 @@
 //! A folder of images, decoded once and converted to the output size and format.
 
-use super::{OutputSpec, fill};
+use super::OutputSpec;
 use crate::CameraError;
 use fast_image_resize::images::Image;
 use fast_image_resize::{FilterType, PixelType, ResizeAlg, ResizeOptions, Resizer};
 use image::{DynamicImage, ImageFormat, ImageReader};
 use messages::PixelFormat;
-use std::mem::MaybeUninit;
 use std::path::{Path, PathBuf};
 
 /// Images ready to show, in file-name order, each exactly one output frame long.
@@ -84,8 +83,8 @@ impl FrameSet {
     }
 
     /// Copies image `index` into `out`, which must be one frame long.
-    pub(crate) fn write(&self, index: usize, out: &mut [MaybeUninit<u8>]) {
-        fill(out, &self.pixels[index]);
+    pub(crate) fn write(&self, index: usize, out: &mut [u8]) {
+        out.copy_from_slice(&self.pixels[index]);
     }
 }
 

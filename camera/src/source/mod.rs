@@ -12,12 +12,11 @@ mod sim;
 
 pub use folder::FolderSource;
 pub use frames::FrameSet;
-pub use sim::{SimSource, frame_choice, splitmix64};
+pub use sim::{SimSource, frame_choice};
 
 use crate::CameraError;
-use messages::mission::CameraConfig;
 use messages::{PixelFormat, WIRE_VERSION, Waypoint};
-use std::mem::MaybeUninit;
+use mission::CameraConfig;
 use std::sync::atomic::AtomicBool;
 
 /// Largest output width, pixels.
@@ -56,18 +55,9 @@ impl OutputSpec {
         })
     }
 
-    /// The output the mission file's camera section asks for (`format` = `gray8` or `rgb8`).
+    /// The output the mission file's camera section asks for.
     pub fn from_config(c: &CameraConfig) -> Result<OutputSpec, CameraError> {
-        let format = match c.format.as_str() {
-            "gray8" => PixelFormat::Gray8,
-            "rgb8" => PixelFormat::Rgb8,
-            other => {
-                return Err(CameraError::Config(format!(
-                    "camera.format must be \"gray8\" or \"rgb8\", got {other:?}"
-                )));
-            }
-        };
-        OutputSpec::new(c.width, c.height, format)
+        OutputSpec::new(c.width, c.height, c.format.pixel_format())
     }
 
     /// Bytes from one row to the next.
@@ -101,7 +91,7 @@ pub trait FrameSource: Send {
     fn capture(
         &mut self,
         waypoint: &Waypoint,
-        out: &mut [MaybeUninit<u8>],
+        out: &mut [u8],
         stop: &AtomicBool,
     ) -> Result<Shot, CameraError>;
 }
@@ -152,14 +142,6 @@ pub fn arrival_time_ns(w: &Waypoint) -> u64 {
 fn flight_s(w: &Waypoint) -> f64 {
     let distance = (w.x_m - w.from_x_m).hypot(w.y_m - w.from_y_m);
     distance / w.speed_mps + w.hover_s
-}
-
-/// Writes `src` into `out` (same length), initialising every byte.
-fn fill(out: &mut [MaybeUninit<u8>], src: &[u8]) {
-    debug_assert_eq!(out.len(), src.len());
-    for (o, s) in out.iter_mut().zip(src) {
-        o.write(*s);
-    }
 }
 
 #[cfg(test)]

@@ -3,26 +3,17 @@
 use super::{FrameSet, FrameSource, OutputSpec, Shot, arrival_time_ns, flight_s};
 use crate::CameraError;
 use messages::{CellId, Waypoint};
-use std::mem::MaybeUninit;
+use mission::mix64;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 /// Longest single sleep while flying, so that a stop request is seen within this time.
 const STOP_CHECK: Duration = Duration::from_millis(50);
 
-/// SplitMix64's output function of `x` (Steele, Lea and Flood 2014): a fast, well-mixed
-/// 64-bit hash.
-pub fn splitmix64(x: u64) -> u64 {
-    let mut z = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
 /// Which of `n` frames is shown on visit `visit` of cell `cell` in the world of seed `seed`:
 /// a pure function of its inputs, so a restarted camera shows the same frame again.
 pub fn frame_choice(seed: u64, cell: CellId, visit: u32, n: usize) -> usize {
-    let h = splitmix64(splitmix64(splitmix64(seed) ^ u64::from(cell)) ^ u64::from(visit));
+    let h = mix64(mix64(mix64(seed) ^ u64::from(cell)) ^ u64::from(visit));
     // Multiply-shift maps the hash onto 0..n without the bias of a remainder.
     ((u128::from(h) * n as u128) >> 64) as usize
 }
@@ -108,7 +99,7 @@ impl FrameSource for SimSource {
     fn capture(
         &mut self,
         w: &Waypoint,
-        out: &mut [MaybeUninit<u8>],
+        out: &mut [u8],
         stop: &AtomicBool,
     ) -> Result<Shot, CameraError> {
         if w.cell as usize >= self.cells {
@@ -145,14 +136,6 @@ impl FrameSource for SimSource {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn splitmix64_matches_the_reference() {
-        // First outputs of the reference generator seeded with 0 (state advances by the
-        // golden gamma each step).
-        assert_eq!(splitmix64(0), 0xE220_A839_7B1D_CDAF);
-        assert_eq!(splitmix64(0x9E37_79B9_7F4A_7C15), 0x6E78_9E6A_A1B9_65F4);
-    }
 
     #[test]
     fn frame_choice_is_reproducible_and_spread() {

@@ -3,8 +3,8 @@
 #![allow(dead_code)]
 
 use image::{GrayImage, Luma, Rgb, RgbImage};
-use messages::mission::MissionFile;
 use messages::{WIRE_VERSION, Waypoint};
+use mission::MissionFile;
 use std::path::{Path, PathBuf};
 
 /// A temporary folder, removed on drop.

@@ -5,7 +5,7 @@
 use anyhow::{Context, Result};
 use clap::Parser;
 use detector::node::{NodeConfig, Stage};
-use messages::mission::MissionFile;
+use mission::MissionFile;
 use std::path::PathBuf;
 
 #[derive(Parser)]
@@ -21,17 +21,22 @@ struct Cli {
 
 fn main() -> Result<()> {
     let cli = Cli::parse();
+    transport::init_logging();
+    let _stage = tracing::info_span!("detector").entered();
     let mission = MissionFile::load(&cli.mission)
         .with_context(|| format!("loading mission {}", cli.mission.display()))?;
     let config = NodeConfig::from_mission(&mission).context("reading the detector settings")?;
-    let stop = messages::services::stop_flag().context("installing the stop handler")?;
+    let stop = transport::stop_flag().context("installing the stop handler")?;
     let mut stage = Stage::open(&config)
         .with_context(|| format!("starting with model {}", config.model.display()))?;
-    eprintln!("ready: {}", stage.describe());
+    tracing::info!("ready: {}", stage.describe());
     let stats = stage.run(&stop).context("serving frames")?;
-    eprintln!(
+    tracing::info!(
         "stopped: {} frames received, {} refused, {} detections ({} positive)",
-        stats.received, stats.refused, stats.published, stats.positive
+        stats.received,
+        stats.refused,
+        stats.published,
+        stats.positive
     );
     Ok(())
 }

@@ -16,11 +16,13 @@ struct Args {
 
 fn main() -> Result<()> {
     let args = Args::parse();
+    transport::init_logging();
+    let _stage = tracing::info_span!("planner").entered();
     match run(&args.mission)
         .with_context(|| format!("planner stage for mission {}", args.mission.display()))?
     {
-        StageExit::MissionOver => eprintln!("mission over, result written"),
-        StageExit::Stopped => eprintln!("stopped before the mission ended"),
+        StageExit::MissionOver => tracing::info!("mission over, result written"),
+        StageExit::Stopped => tracing::info!("stopped before the mission ended"),
     }
     Ok(())
 }

@@ -45,8 +45,8 @@
 //! beside 24 spaced ones lost most of the gain (1.124).
 
 use super::{Planner, SearchState};
-use crate::grid::{CellId, Grid, NEIGHBOUR_OFFSETS};
 use crate::pyramid::{Block, Pyramid};
+use mission::grid::{CellId, Grid, NEIGHBOUR_OFFSETS};
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
 

@@ -33,8 +33,8 @@ pub use windowing::Windowing;
 pub use zigzag::Zigzag;
 
 use crate::belief::{Belief, SensorError, SensorModel};
-use crate::grid::{CellId, Grid};
 use crate::prior::Prior;
+use mission::grid::{CellId, Grid};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 

@@ -3,7 +3,7 @@
 
 use super::{Planner, SearchState};
 use crate::belief::Belief;
-use crate::grid::CellId;
+use mission::grid::CellId;
 
 /// Cells in decreasing prior probability (ties by index), visited in rounds.
 pub struct Naive {

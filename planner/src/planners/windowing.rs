@@ -54,7 +54,7 @@
 
 use super::{Planner, SearchState};
 use crate::belief::{Belief, RegionId, RegionLayout};
-use crate::grid::{CellId, Grid, NEIGHBOUR_OFFSETS};
+use mission::grid::{CellId, Grid, NEIGHBOUR_OFFSETS};
 
 /// The windowing planner with window W.
 pub struct Windowing {

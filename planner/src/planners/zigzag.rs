@@ -3,7 +3,7 @@
 //! reverse, so a repeated pass never needs a long transit.
 
 use super::{Planner, SearchState};
-use crate::grid::{CellId, Grid};
+use mission::grid::{CellId, Grid};
 
 /// Boustrophedon sweep from the grid corner nearest to the start cell.
 pub struct Zigzag {

@@ -17,6 +17,8 @@ struct Args {
 
 fn main() -> anyhow::Result<()> {
     let args = Args::parse();
+    transport::init_logging();
+    let _stage = tracing::info_span!("telemetry").entered();
     telemetry::node::run(&args.mission)
         .with_context(|| format!("telemetry stage for {}", args.mission.display()))
 }

@@ -1,0 +1,551 @@
+//! The ground station's picture of the fleet, built from the vehicles' zenoh messages: per
+//! vehicle the grid and map, the flown path, status, pose, alerts, stage liveliness and the
+//! answers to its commands; and the commands it has sent and still waits for.
+//!
+//! This is the domain part: no I/O. The zenoh side ([`crate::link`]) feeds it
+//! [`GroundEvent`]s; the web page, the status line, the JSON log and the MCAP recorder read it.
+
+use base64::Engine;
+use groundlink::unix_ms;
+use groundlink::wire::{
+    AlertMsg, CatchUp, CommandKind, CommandMsg, DetectionMsg, GridInfo, MapDelta, MissionState,
+    PoseMsg, PriorMsg, ReplyMsg, StatusMsg, WaypointMsg, ZENOH_WIRE_VERSION,
+};
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::time::Duration;
+
+/// Replies kept per vehicle for display.
+pub const REPLIES_KEPT: usize = 20;
+
+/// One thing a ground station learnt.
+// A catch-up is much larger than the other events, but rare and moved once: not worth a box.
+#[allow(clippy::large_enum_variant)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[serde(tag = "event", rename_all = "kebab-case")]
+pub enum GroundEvent {
+    /// A pose.
+    Pose(PoseMsg),
+    /// A status.
+    Status(StatusMsg),
+    /// A detection.
+    Detection(DetectionMsg),
+    /// An alert opened or closed.
+    Alert(AlertMsg),
+    /// A map delta.
+    Map(MapDelta),
+    /// A waypoint sent.
+    Waypoint(WaypointMsg),
+    /// A reply to a command.
+    Reply(ReplyMsg),
+    /// A stage appeared or disappeared.
+    Stage {
+        /// The vehicle.
+        vehicle: String,
+        /// The stage.
+        stage: String,
+        /// Alive now.
+        alive: bool,
+    },
+    /// A whole state (after connecting, reconnecting or a gap).
+    CatchUp(CatchUp),
+}
+
+impl GroundEvent {
+    /// The vehicle the event is about.
+    pub fn vehicle(&self) -> &str {
+        match self {
+            GroundEvent::Pose(m) => &m.vehicle,
+            GroundEvent::Status(m) => &m.vehicle,
+            GroundEvent::Detection(m) => &m.vehicle,
+            GroundEvent::Alert(m) => &m.vehicle,
+            GroundEvent::Map(m) => &m.vehicle,
+            GroundEvent::Waypoint(m) => &m.vehicle,
+            GroundEvent::Reply(m) => &m.vehicle,
+            GroundEvent::Stage { vehicle, .. } => vehicle,
+            GroundEvent::CatchUp(m) => &m.vehicle,
+        }
+    }
+}
+
+/// Why a catch-up could not be used.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum CatchUpError {
+    /// Another version of the messages.
+    #[error(
+        "catch-up of {vehicle} has wire version {got}, this ground station reads {ZENOH_WIRE_VERSION}"
+    )]
+    Version {
+        /// The vehicle.
+        vehicle: String,
+        /// Its version.
+        got: u32,
+    },
+    /// The map does not decode or does not fit the grid.
+    #[error("catch-up of {vehicle}: {reason}")]
+    BadMap {
+        /// The vehicle.
+        vehicle: String,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+/// What the ground knows of one vehicle.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct VehicleState {
+    /// The vehicle.
+    pub vehicle: String,
+    /// Its grid, once caught up.
+    pub grid: Option<GridInfo>,
+    /// The probability map, one value per cell (empty before the first catch-up).
+    #[serde(skip)]
+    pub map: Vec<f64>,
+    /// Version of `map`.
+    pub map_version: u64,
+    /// Cells photographed, in order.
+    pub path: Vec<u32>,
+    /// Latest status.
+    pub status: Option<StatusMsg>,
+    /// Latest pose.
+    pub pose: Option<PoseMsg>,
+    /// Where the drone flies now.
+    pub next: Option<WaypointMsg>,
+    /// Alerts by look, open and closed.
+    pub alerts: BTreeMap<u64, AlertMsg>,
+    /// Stages and whether each is alive.
+    pub stages: BTreeMap<String, bool>,
+    /// Latest replies to commands, newest last.
+    pub replies: Vec<ReplyMsg>,
+    /// Latest detection.
+    pub last_detection: Option<DetectionMsg>,
+    /// The map misses deltas (or was never received): a catch-up is due.
+    pub needs_catch_up: bool,
+}
+
+impl VehicleState {
+    fn new(vehicle: &str) -> VehicleState {
+        VehicleState {
+            vehicle: vehicle.to_owned(),
+            needs_catch_up: true,
+            ..VehicleState::default()
+        }
+    }
+
+    /// The mission state last heard.
+    pub fn state(&self) -> Option<MissionState> {
+        self.status.as_ref().map(|s| s.state)
+    }
+
+    /// Alerts the ground still has to answer, oldest first.
+    pub fn open_alerts(&self) -> impl Iterator<Item = &AlertMsg> {
+        self.alerts.values().filter(|a| a.state.is_open())
+    }
+
+    /// The photo of the alert of `look`, decoded from base64.
+    pub fn alert_jpeg(&self, look: u64) -> Option<Vec<u8>> {
+        let b64 = self.alerts.get(&look)?.jpeg_base64.as_ref()?;
+        base64::engine::general_purpose::STANDARD.decode(b64).ok()
+    }
+
+    /// Follows the path from the statuses (one per record, in order): a status with one more
+    /// look than the path adds the drone's cell; a status further ahead means messages were
+    /// missed, and a catch-up is due.
+    fn follow_path(&mut self, looks: u64, cell: u32) {
+        let have = self.path.len() as u64;
+        if looks == have + 1 {
+            self.path.push(cell);
+        } else if looks > have + 1 {
+            self.needs_catch_up = true;
+        }
+    }
+
+    fn apply_map(&mut self, delta: &MapDelta) {
+        if self.needs_catch_up || delta.base_version != self.map_version {
+            self.needs_catch_up = true;
+            return;
+        }
+        if delta.scale != 1.0 {
+            for p in &mut self.map {
+                *p *= delta.scale;
+            }
+        }
+        for &(cell, p) in &delta.cells {
+            match self.map.get_mut(cell as usize) {
+                Some(slot) => *slot = p,
+                None => {
+                    self.needs_catch_up = true;
+                    return;
+                }
+            }
+        }
+        self.map_version = delta.version;
+    }
+
+    fn apply_catch_up(&mut self, c: &CatchUp) -> Result<(), CatchUpError> {
+        if c.wire_version != ZENOH_WIRE_VERSION {
+            return Err(CatchUpError::Version {
+                vehicle: c.vehicle.clone(),
+                got: c.wire_version,
+            });
+        }
+        let bad = |reason: String| CatchUpError::BadMap {
+            vehicle: c.vehicle.clone(),
+            reason,
+        };
+        let bytes = base64::engine::general_purpose::STANDARD
+            .decode(&c.map_f32_base64)
+            .map_err(|e| bad(format!("map is not base64: {e}")))?;
+        let cells = c.grid.cols * c.grid.rows;
+        if bytes.len() != cells * 4 {
+            return Err(bad(format!(
+                "map holds {} bytes, the grid of {cells} cells needs {}",
+                bytes.len(),
+                cells * 4
+            )));
+        }
+        self.map = bytes
+            .chunks_exact(4)
+            .map(|b| f64::from(f32::from_le_bytes([b[0], b[1], b[2], b[3]])))
+            .collect();
+        self.grid = Some(c.grid.clone());
+        self.map_version = c.map_version;
+        self.path = c.path.clone();
+        if c.status.is_some() {
+            self.status = c.status.clone();
+        }
+        if c.pose.is_some() {
+            self.pose = c.pose.clone();
+        }
+        self.next = c.next.clone();
+        // Open here but not in the vehicle's list: it was answered while we were away, and
+        // its closing message was missed; the vehicle's list is the truth.
+        self.alerts
+            .retain(|look, a| !a.state.is_open() || c.alerts.iter().any(|o| o.look == *look));
+        for a in &c.alerts {
+            self.alerts.insert(a.look, a.clone());
+        }
+        for s in &c.stages {
+            self.stages.insert(s.clone(), true);
+        }
+        self.needs_catch_up = false;
+        Ok(())
+    }
+}
+
+/// A command sent and not yet answered.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PendingCommand {
+    /// The vehicle.
+    pub vehicle: String,
+    /// The command, resent as is.
+    pub command: CommandMsg,
+}
+
+/// The ground station's whole picture.
+#[derive(Debug, Default)]
+pub struct Fleet {
+    /// Vehicles by id.
+    pub vehicles: BTreeMap<String, VehicleState>,
+    /// Commands sent and not yet answered, by id.
+    pub pending: BTreeMap<u64, PendingCommand>,
+    next_id: u64,
+    station: String,
+}
+
+impl Fleet {
+    /// An empty picture for the ground station named `station` (it signs its commands).
+    pub fn new(station: &str) -> Fleet {
+        // Ids start from the clock so that a restarted station does not reuse its old ids.
+        Fleet {
+            next_id: unix_ms() << 12,
+            station: station.to_owned(),
+            ..Fleet::default()
+        }
+    }
+
+    /// The vehicle's state, created on first sight.
+    pub fn vehicle_mut(&mut self, vehicle: &str) -> &mut VehicleState {
+        self.vehicles
+            .entry(vehicle.to_owned())
+            .or_insert_with(|| VehicleState::new(vehicle))
+    }
+
+    /// Applies one event; a catch-up that cannot be used is refused with the reason.
+    pub fn apply(&mut self, event: &GroundEvent) -> Result<(), CatchUpError> {
+        let v = self.vehicle_mut(event.vehicle());
+        match event {
+            GroundEvent::Pose(p) => v.pose = Some(p.clone()),
+            GroundEvent::Status(s) => {
+                if !v.needs_catch_up {
+                    v.follow_path(s.looks, s.cell);
+                }
+                v.status = Some(s.clone());
+            }
+            GroundEvent::Detection(d) => v.last_detection = Some(d.clone()),
+            GroundEvent::Alert(a) => {
+                let keep_photo = v.alerts.get(&a.look).and_then(|o| o.jpeg_base64.clone());
+                let mut a = a.clone();
+                if a.jpeg_base64.is_none() {
+                    a.jpeg_base64 = keep_photo;
+                }
+                v.alerts.insert(a.look, a);
+            }
+            GroundEvent::Map(d) => v.apply_map(d),
+            GroundEvent::Waypoint(w) => v.next = Some(w.clone()),
+            GroundEvent::Reply(r) => {
+                v.replies.push(r.clone());
+                let excess = v.replies.len().saturating_sub(REPLIES_KEPT);
+                v.replies.drain(..excess);
+                self.pending.remove(&r.id);
+            }
+            GroundEvent::Stage { stage, alive, .. } => {
+                v.stages.insert(stage.clone(), *alive);
+            }
+            GroundEvent::CatchUp(c) => v.apply_catch_up(c)?,
+        }
+        Ok(())
+    }
+
+    /// A new command for `vehicle`, recorded as pending until the vehicle answers.
+    pub fn command(
+        &mut self,
+        vehicle: &str,
+        kind: CommandKind,
+        alert: Option<(u64, u32)>,
+        prior: Option<PriorMsg>,
+    ) -> CommandMsg {
+        self.next_id += 1;
+        let command = CommandMsg {
+            id: self.next_id,
+            kind,
+            look: alert.map(|a| a.0),
+            cell: alert.map(|a| a.1),
+            prior,
+            issued_unix_ms: unix_ms(),
+            from: Some(self.station.clone()),
+        };
+        self.pending.insert(
+            command.id,
+            PendingCommand {
+                vehicle: vehicle.to_owned(),
+                command: command.clone(),
+            },
+        );
+        command
+    }
+
+    /// Pending commands to send again; those older than `ttl` are dropped (the vehicle
+    /// refuses them as stale anyway).
+    pub fn to_resend(&mut self, ttl: Duration) -> Vec<PendingCommand> {
+        let now = unix_ms();
+        let ttl_ms = ttl.as_millis() as u64;
+        self.pending
+            .retain(|_, p| now.saturating_sub(p.command.issued_unix_ms) <= ttl_ms);
+        self.pending.values().cloned().collect()
+    }
+
+    /// One status line per vehicle, for the terminal.
+    pub fn status_lines(&self) -> Vec<String> {
+        self.vehicles
+            .values()
+            .map(|v| {
+                let stages: Vec<String> = v
+                    .stages
+                    .iter()
+                    .map(|(s, alive)| format!("{s}{}", if *alive { "+" } else { "-" }))
+                    .collect();
+                let status = match &v.status {
+                    Some(s) => format!(
+                        "{} look {} t {:.0} s E {:.0} kJ searched {:.1}% false alarms {}",
+                        s.state.name(),
+                        s.looks,
+                        s.time_s,
+                        s.energy_j / 1e3,
+                        100.0 * s.searched,
+                        s.false_alarms
+                    ),
+                    None => "no status yet".into(),
+                };
+                format!(
+                    "{}: {status} | open alerts {} | {}",
+                    v.vehicle,
+                    v.open_alerts().count(),
+                    stages.join(" ")
+                )
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use groundlink::wire::AlertState;
+
+    fn grid() -> GridInfo {
+        GridInfo {
+            cols: 2,
+            rows: 2,
+            cell_w_m: 10.0,
+            cell_h_m: 10.0,
+            altitude_m: 50.0,
+            origin_lat_deg: None,
+            origin_lon_deg: None,
+        }
+    }
+
+    fn catch_up(map: &[f32], version: u64) -> CatchUp {
+        let bytes: Vec<u8> = map.iter().flat_map(|p| p.to_le_bytes()).collect();
+        CatchUp {
+            wire_version: ZENOH_WIRE_VERSION,
+            vehicle: "uav1".into(),
+            grid: grid(),
+            map_version: version,
+            map_f32_base64: base64::engine::general_purpose::STANDARD.encode(bytes),
+            path: vec![0],
+            status: None,
+            pose: None,
+            next: None,
+            alerts: vec![],
+            stages: vec!["camera".into()],
+        }
+    }
+
+    #[test]
+    fn deltas_apply_in_order_and_a_gap_asks_for_a_catch_up() {
+        let mut f = Fleet::new("g");
+        f.apply(&GroundEvent::CatchUp(catch_up(&[0.25; 4], 3)))
+            .expect("caught up");
+        let v = &f.vehicles["uav1"];
+        assert!(!v.needs_catch_up);
+        assert_eq!(v.stages.get("camera"), Some(&true));
+        // Cell 1 seen empty: 0.25 → 0.1, the others scaled by 0.9 / 0.75.
+        let delta = MapDelta {
+            vehicle: "uav1".into(),
+            version: 4,
+            base_version: 3,
+            scale: 0.9 / 0.75,
+            cells: vec![(1, 0.1)],
+            searched: 0.1,
+        };
+        f.apply(&GroundEvent::Map(delta.clone())).expect("applied");
+        let v = &f.vehicles["uav1"];
+        assert_eq!(v.map_version, 4);
+        assert!((v.map[1] - 0.1).abs() < 1e-12);
+        assert!((v.map.iter().sum::<f64>() - 1.0).abs() < 1e-6);
+        let gap = MapDelta {
+            version: 6,
+            base_version: 5,
+            ..delta
+        };
+        f.apply(&GroundEvent::Map(gap)).expect("applied");
+        assert!(f.vehicles["uav1"].needs_catch_up);
+        assert_eq!(
+            f.vehicles["uav1"].map_version, 4,
+            "a delta past a gap is not applied"
+        );
+    }
+
+    #[test]
+    fn a_bad_catch_up_is_refused_and_changes_nothing() {
+        let mut f = Fleet::new("g");
+        let mut c = catch_up(&[0.5; 2], 1);
+        assert!(matches!(
+            f.apply(&GroundEvent::CatchUp(c.clone())),
+            Err(CatchUpError::BadMap { .. })
+        ));
+        c.wire_version = 99;
+        assert!(matches!(
+            f.apply(&GroundEvent::CatchUp(c)),
+            Err(CatchUpError::Version { .. })
+        ));
+        assert!(f.vehicles["uav1"].map.is_empty());
+    }
+
+    #[test]
+    fn replies_clear_pending_commands_and_old_ones_expire() {
+        let mut f = Fleet::new("g");
+        let c = f.command("uav1", CommandKind::Confirm, Some((4, 9)), None);
+        assert_eq!((c.look, c.cell), (Some(4), Some(9)));
+        let d = f.command("uav1", CommandKind::Abort, None, None);
+        assert_ne!(c.id, d.id);
+        assert_eq!(f.to_resend(Duration::from_secs(60)).len(), 2);
+        f.apply(&GroundEvent::Reply(ReplyMsg {
+            vehicle: "uav1".into(),
+            id: c.id,
+            outcome: groundlink::wire::ReplyOutcome::Applied,
+            reason: None,
+        }))
+        .expect("applied");
+        assert_eq!(f.pending.len(), 1);
+        f.pending
+            .get_mut(&d.id)
+            .expect("pending")
+            .command
+            .issued_unix_ms -= 120_000;
+        assert!(f.to_resend(Duration::from_secs(60)).is_empty());
+    }
+
+    #[test]
+    fn the_path_follows_the_statuses_and_alerts_keep_their_photo() {
+        let mut f = Fleet::new("g");
+        f.apply(&GroundEvent::CatchUp(catch_up(&[0.25; 4], 1)))
+            .expect("caught up");
+        let status = |looks, cell| StatusMsg {
+            vehicle: "uav1".into(),
+            state: MissionState::Running,
+            looks,
+            time_s: 0.0,
+            energy_j: 0.0,
+            searched: 0.0,
+            cell,
+            false_alarms: 0,
+            found_cell: None,
+            cells: 4,
+        };
+        // A status per record: a verdict repeats its look's count.
+        for (looks, cell) in [(1, 0), (2, 3), (2, 3), (3, 1)] {
+            f.apply(&GroundEvent::Status(status(looks, cell)))
+                .expect("applied");
+        }
+        assert_eq!(f.vehicles["uav1"].path, vec![0, 3, 1]);
+        assert!(!f.vehicles["uav1"].needs_catch_up);
+        f.apply(&GroundEvent::Status(status(5, 2)))
+            .expect("applied");
+        assert!(
+            f.vehicles["uav1"].needs_catch_up,
+            "a missed status asks for a catch-up"
+        );
+        assert_eq!(f.vehicles["uav1"].path, vec![0, 3, 1]);
+        let alert = AlertMsg {
+            vehicle: "uav1".into(),
+            look: 2,
+            cell: 1,
+            state: AlertState::Open,
+            frame_sequence: 2,
+            score: 0.9,
+            class_index: 0,
+            model: "sar".into(),
+            tile: [0, 0, 256, 256],
+            x_m: 0.0,
+            y_m: 0.0,
+            lat_deg: None,
+            lon_deg: None,
+            time_s: 10.0,
+            jpeg_base64: Some(base64::engine::general_purpose::STANDARD.encode([1u8, 2, 3])),
+            detected_unix_ns: 0,
+        };
+        f.apply(&GroundEvent::Alert(alert.clone()))
+            .expect("applied");
+        let closed = AlertMsg {
+            state: AlertState::Rejected,
+            jpeg_base64: None,
+            ..alert
+        };
+        f.apply(&GroundEvent::Alert(closed)).expect("applied");
+        let v = &f.vehicles["uav1"];
+        assert_eq!(v.open_alerts().count(), 0);
+        assert_eq!(v.alert_jpeg(2), Some(vec![1, 2, 3]));
+    }
+}

@@ -1,0 +1,316 @@
+//! What travels over zenoh between a vehicle's telemetry stage and a ground station: JSON
+//! messages under `<prefix>/<vehicle>/…` (see [`crate::keys`]).
+//!
+//! The vehicle's own stages talk fixed-size `#[repr(C)]` messages over iceoryx2 (the
+//! `messages` crate); across the radio link a self-describing, versioned text format is worth
+//! its bytes: a ground station of another version, a script or a log reader can read it.
+
+pub use messages::MissionState;
+use serde::{Deserialize, Serialize};
+
+/// Version of these messages; a ground station refuses a catch-up of another version.
+pub const ZENOH_WIRE_VERSION: u32 = 1;
+
+/// The search grid, so that a ground station can draw the map and place the drone.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GridInfo {
+    /// Columns (east).
+    pub cols: usize,
+    /// Rows (north); row 0 is the south edge.
+    pub rows: usize,
+    /// Cell width east, metres.
+    pub cell_w_m: f64,
+    /// Cell height north, metres.
+    pub cell_h_m: f64,
+    /// Flight altitude, metres.
+    pub altitude_m: f64,
+    /// WGS84 latitude of the area's south-west corner, if the area has one.
+    pub origin_lat_deg: Option<f64>,
+    /// WGS84 longitude of the south-west corner.
+    pub origin_lon_deg: Option<f64>,
+}
+
+/// Where the drone is: sent with every photo it takes.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PoseMsg {
+    /// The vehicle.
+    pub vehicle: String,
+    /// Sequence of the frame taken here.
+    pub frame_sequence: u64,
+    /// The look (waypoint) the frame was taken for.
+    pub look: u64,
+    /// The cell below.
+    pub cell: u32,
+    /// East of the area's origin, metres.
+    pub x_m: f64,
+    /// North of the area's origin, metres.
+    pub y_m: f64,
+    /// Altitude above ground, metres.
+    pub altitude_m: f64,
+    /// WGS84 latitude, degrees, if the area has an origin.
+    pub lat_deg: Option<f64>,
+    /// WGS84 longitude, degrees.
+    pub lon_deg: Option<f64>,
+    /// Capture time, nanoseconds since the Unix epoch.
+    pub capture_unix_ns: u64,
+}
+
+/// The mission's progress after each look.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StatusMsg {
+    /// The vehicle.
+    pub vehicle: String,
+    /// `running`, `found`, `time-limit`, `energy-budget` or `aborted`.
+    pub state: MissionState,
+    /// Photos applied.
+    pub looks: u64,
+    /// Mission clock, seconds.
+    pub time_s: f64,
+    /// Propulsion energy, joules.
+    pub energy_j: f64,
+    /// Probability that the search would have detected the target by now.
+    pub searched: f64,
+    /// The cell the drone is over.
+    pub cell: u32,
+    /// False alarms rejected so far.
+    pub false_alarms: u32,
+    /// Where the target was found.
+    pub found_cell: Option<u32>,
+    /// Cells in the grid.
+    pub cells: u32,
+}
+
+/// The detector's answer for one frame (every frame, positive or not).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DetectionMsg {
+    /// The vehicle.
+    pub vehicle: String,
+    /// The frame classified.
+    pub frame_sequence: u64,
+    /// The look it was taken for.
+    pub look: u64,
+    /// The cell it shows.
+    pub cell: u32,
+    /// Probability of the target classes in the best tile.
+    pub score: f32,
+    /// The threshold it was compared with.
+    pub threshold: f32,
+    /// Whether a target is reported.
+    pub positive: bool,
+    /// Class of the best tile (index into the model card's classes).
+    pub class_index: u32,
+    /// The model card's name.
+    pub model: String,
+    /// Best tile: x, y, width, height in pixels.
+    pub tile: [u32; 4],
+    /// The detector's time for the frame, milliseconds.
+    pub detector_ms: f64,
+    /// When the detector published it, nanoseconds since the Unix epoch.
+    pub detected_unix_ns: u64,
+}
+
+/// Where an alert stands.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum AlertState {
+    /// The drone holds over the cell and waits for the ground's word.
+    Open,
+    /// No word came in time: the search went on, the alert stays open for a late verdict.
+    Deferred,
+    /// The ground confirmed it: the target is found.
+    Confirmed,
+    /// The ground rejected it: a false alarm.
+    Rejected,
+}
+
+impl AlertState {
+    /// Whether the ground still has to answer.
+    pub fn is_open(self) -> bool {
+        matches!(self, AlertState::Open | AlertState::Deferred)
+    }
+}
+
+/// A positive detection for the ground to check, with the photo.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AlertMsg {
+    /// The vehicle.
+    pub vehicle: String,
+    /// The look whose photo is positive: what a verdict names.
+    pub look: u64,
+    /// The cell photographed: a verdict names it too.
+    pub cell: u32,
+    /// Where it stands.
+    pub state: AlertState,
+    /// The frame.
+    pub frame_sequence: u64,
+    /// The detector's score (0 when telemetry did not see the detection: it was not running).
+    pub score: f32,
+    /// Class of the best tile.
+    pub class_index: u32,
+    /// The model card's name.
+    pub model: String,
+    /// Best tile: x, y, width, height in pixels.
+    pub tile: [u32; 4],
+    /// Cell centre east, metres.
+    pub x_m: f64,
+    /// Cell centre north, metres.
+    pub y_m: f64,
+    /// WGS84 latitude of the cell centre, if the area has an origin.
+    pub lat_deg: Option<f64>,
+    /// WGS84 longitude.
+    pub lon_deg: Option<f64>,
+    /// Mission clock at the look, seconds.
+    pub time_s: f64,
+    /// The frame as JPEG with the best tile outlined, base64; `None` when telemetry did not
+    /// hold the frame (it was not running when the frame was taken).
+    pub jpeg_base64: Option<String>,
+    /// When the detector published the detection, nanoseconds since the Unix epoch.
+    pub detected_unix_ns: u64,
+}
+
+/// The map changes since the previous delta: every cell not listed was scaled by `scale`
+/// (the paper's update normalises the whole map), the listed cells hold their new value.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MapDelta {
+    /// The vehicle.
+    pub vehicle: String,
+    /// Counts deltas and snapshots; a ground station that sees a gap asks for a catch-up.
+    pub version: u64,
+    /// The version this delta applies on.
+    pub base_version: u64,
+    /// Factor applied to every cell not in `cells`.
+    pub scale: f64,
+    /// Changed cells and their probability now.
+    pub cells: Vec<(u32, f64)>,
+    /// Probability that the search would have detected the target by now.
+    pub searched: f64,
+}
+
+/// A waypoint the planner has sent the drone to.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct WaypointMsg {
+    /// The vehicle.
+    pub vehicle: String,
+    /// Its look number.
+    pub look: u64,
+    /// The cell.
+    pub cell: u32,
+    /// East, metres.
+    pub x_m: f64,
+    /// North, metres.
+    pub y_m: f64,
+    /// Altitude above ground, metres.
+    pub altitude_m: f64,
+    /// WGS84 latitude, if the area has an origin.
+    pub lat_deg: Option<f64>,
+    /// WGS84 longitude.
+    pub lon_deg: Option<f64>,
+}
+
+/// Everything a ground station needs to join a mission under way: the answer of the
+/// vehicle's `state` queryable.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CatchUp {
+    /// [`ZENOH_WIRE_VERSION`].
+    pub wire_version: u32,
+    /// The vehicle.
+    pub vehicle: String,
+    /// The grid.
+    pub grid: GridInfo,
+    /// Map version (see [`MapDelta::version`]).
+    pub map_version: u64,
+    /// The whole map, one little-endian `f32` per cell, base64.
+    pub map_f32_base64: String,
+    /// Cells photographed, in order.
+    pub path: Vec<u32>,
+    /// The latest status.
+    pub status: Option<StatusMsg>,
+    /// The latest pose.
+    pub pose: Option<PoseMsg>,
+    /// The waypoint the drone flies to now.
+    pub next: Option<WaypointMsg>,
+    /// Alerts still open, oldest first.
+    pub alerts: Vec<AlertMsg>,
+    /// Stages alive now.
+    pub stages: Vec<String>,
+}
+
+/// What a ground command asks.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CommandKind {
+    /// The alert shows the target: the mission ends, found.
+    Confirm,
+    /// The alert is a false alarm: the paper's update, the search goes on.
+    Reject,
+    /// Stop the search and hold position.
+    Abort,
+    /// Stop the search and fly back to the start.
+    ReturnHome,
+    /// Replace the prior (new information on where the target is).
+    NewPrior,
+}
+
+/// A new prior: one Gaussian bump plus a uniform share, as in the mission file.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PriorMsg {
+    /// Mean east, metres.
+    pub x_m: f64,
+    /// Mean north, metres.
+    pub y_m: f64,
+    /// Standard deviation, metres.
+    pub sigma_m: f64,
+    /// Share of the mass spread evenly, in [0, 1).
+    #[serde(default)]
+    pub uniform_weight: f64,
+}
+
+/// A command from a ground station.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CommandMsg {
+    /// Unique per command (a resent command keeps its id): the vehicle applies each id once.
+    pub id: u64,
+    /// What it asks.
+    pub kind: CommandKind,
+    /// (confirm, reject) the alert's look.
+    #[serde(default)]
+    pub look: Option<u64>,
+    /// (confirm, reject) the alert's cell, checked against the look's.
+    #[serde(default)]
+    pub cell: Option<u32>,
+    /// (new-prior) the prior.
+    #[serde(default)]
+    pub prior: Option<PriorMsg>,
+    /// When the ground issued it, milliseconds since the Unix epoch: an old one is refused.
+    pub issued_unix_ms: u64,
+    /// Who sent it (for the log).
+    #[serde(default)]
+    pub from: Option<String>,
+}
+
+/// How the vehicle took a command.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ReplyOutcome {
+    /// Applied now.
+    Applied,
+    /// Applied before (a resent command): nothing changed now.
+    Duplicate,
+    /// Refused: nothing changed; `reason` says why.
+    Refused,
+}
+
+/// The vehicle's answer to a command.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ReplyMsg {
+    /// The vehicle.
+    pub vehicle: String,
+    /// The command's id (0 when the command could not be read at all).
+    pub id: u64,
+    /// How it was taken.
+    pub outcome: ReplyOutcome,
+    /// Why it was refused.
+    pub reason: Option<String>,
+}

@@ -1,0 +1,435 @@
+//! Mutual TLS and the shipped access-control file on loopback: a vehicle session listening on
+//! `tls/127.0.0.1:<port>` with `session_config` and `config/access_control.json5`, and four
+//! peers — the ground station (its own certificate), an intruder (a certificate of the same CA
+//! with the wrong common name), a rogue (a certificate named `ground-station` but signed by
+//! another CA) and a plain `tcp/` peer. Certificates are made here with rcgen.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use groundlink::security::{TlsFiles, session_config};
+use rcgen::{
+    BasicConstraints, CertificateParams, DnType, ExtendedKeyUsagePurpose, IsCa, Issuer, KeyPair,
+    KeyUsagePurpose,
+};
+use zenoh::handlers::FifoChannelHandler;
+use zenoh::pubsub::Subscriber;
+use zenoh::sample::{Sample, SampleKind};
+use zenoh::{Session, Wait};
+
+/// Every wait of these tests, positive or negative.
+const WAIT: Duration = Duration::from_secs(3);
+const STATUS_KEY: &str = "sar/uav1/status";
+const CMD_KEY: &str = "sar/uav1/cmd";
+const STATE_KEY: &str = "sar/uav1/state";
+const ALIVE_KEY: &str = "sar/uav1/alive/telemetry";
+
+/// A directory under the system's temp dir, removed on drop.
+struct TempDir(PathBuf);
+
+impl TempDir {
+    fn new(tag: &str) -> TempDir {
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_nanos())
+            .unwrap_or_default();
+        let dir = std::env::temp_dir().join(format!(
+            "telemetry-security-{tag}-{}-{nanos}",
+            std::process::id()
+        ));
+        std::fs::create_dir_all(&dir).expect("create temp dir");
+        TempDir(dir)
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// A certificate authority: its certificate written as `<name>-ca.pem`, and the issuer that
+/// signs leaf certificates.
+struct Ca {
+    cert_path: PathBuf,
+    issuer: Issuer<'static, KeyPair>,
+}
+
+fn make_ca(dir: &Path, name: &str) -> Ca {
+    let mut params = CertificateParams::new(Vec::<String>::new()).expect("CA params");
+    params.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
+    params.distinguished_name.push(DnType::CommonName, name);
+    params.key_usages = vec![
+        KeyUsagePurpose::KeyCertSign,
+        KeyUsagePurpose::CrlSign,
+        KeyUsagePurpose::DigitalSignature,
+    ];
+    let key = KeyPair::generate().expect("CA key");
+    let cert = params.self_signed(&key).expect("self-sign CA");
+    let cert_path = dir.join(format!("{name}-ca.pem"));
+    std::fs::write(&cert_path, cert.pem()).expect("write CA");
+    Ca {
+        cert_path,
+        issuer: Issuer::new(params, key),
+    }
+}
+
+/// A leaf certificate with common name `cn`, signed by `ca`, valid as both TLS server and
+/// client for `localhost` and 127.0.0.1; `trust` is the root CA its holder trusts.
+fn make_leaf(dir: &Path, cn: &str, ca: &Ca, trust: &Path) -> TlsFiles {
+    let mut params = CertificateParams::new(vec!["localhost".to_string(), "127.0.0.1".to_string()])
+        .expect("leaf params");
+    params.distinguished_name.push(DnType::CommonName, cn);
+    params.use_authority_key_identifier_extension = true;
+    params.key_usages = vec![KeyUsagePurpose::DigitalSignature];
+    params.extended_key_usages = vec![
+        ExtendedKeyUsagePurpose::ServerAuth,
+        ExtendedKeyUsagePurpose::ClientAuth,
+    ];
+    let key = KeyPair::generate().expect("leaf key");
+    let cert = params.signed_by(&key, &ca.issuer).expect("sign leaf");
+    let stem = dir.join(cn);
+    let cert_path = stem.with_extension("crt.pem");
+    let key_path = stem.with_extension("key.pem");
+    std::fs::write(&cert_path, cert.pem()).expect("write cert");
+    std::fs::write(&key_path, key.serialize_pem()).expect("write key");
+    TlsFiles {
+        root_ca: trust.to_path_buf(),
+        cert: cert_path,
+        key: key_path,
+    }
+}
+
+/// The certificates of one test: the mission's CA and the vehicle's, ground station's,
+/// intruder's and rogue's files.
+struct Pki {
+    _dir: TempDir,
+    vehicle: TlsFiles,
+    ground: TlsFiles,
+    intruder: TlsFiles,
+    rogue: TlsFiles,
+}
+
+fn make_pki(tag: &str) -> Pki {
+    let dir = TempDir::new(tag);
+    let ca = make_ca(&dir.0, "mission");
+    let other = make_ca(&dir.0, "other");
+    let vehicle = make_leaf(&dir.0, "uav1", &ca, &ca.cert_path);
+    let ground = make_leaf(&dir.0, "ground-station", &ca, &ca.cert_path);
+    let intruder = make_leaf(&dir.0, "intruder", &ca, &ca.cert_path);
+    // The rogue claims to be the ground station, trusts the mission's CA (whose certificate
+    // is public), but its certificate comes from another CA.
+    let rogue_dir = dir.0.join("rogue");
+    std::fs::create_dir_all(&rogue_dir).expect("rogue dir");
+    let rogue = make_leaf(&rogue_dir, "ground-station", &other, &ca.cert_path);
+    Pki {
+        _dir: dir,
+        vehicle,
+        ground,
+        intruder,
+        rogue,
+    }
+}
+
+fn shipped_acl() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("config/access_control.json5")
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .expect("bind 127.0.0.1:0")
+        .port()
+}
+
+/// The vehicle: listens with TLS and the shipped ACL, publishes its status every 100 ms,
+/// answers state queries, holds a liveliness token and keeps every command it receives.
+struct Vehicle {
+    session: Session,
+    endpoint_port: u16,
+    commands: Subscriber<FifoChannelHandler<Sample>>,
+    stop: Arc<AtomicBool>,
+    publisher: Option<JoinHandle<()>>,
+    _queryable: zenoh::query::Queryable<()>,
+    _token: zenoh::liveliness::LivelinessToken,
+}
+
+impl Vehicle {
+    fn start(tls: &TlsFiles) -> Vehicle {
+        let port = free_port();
+        let config = session_config(
+            "peer",
+            &[format!("tls/127.0.0.1:{port}")],
+            &[],
+            Some(tls),
+            Some(&shipped_acl()),
+        )
+        .expect("vehicle config");
+        let session = zenoh::open(config).wait().expect("open vehicle session");
+        let commands = session
+            .declare_subscriber(CMD_KEY)
+            .wait()
+            .expect("command subscriber");
+        let queryable = session
+            .declare_queryable(STATE_KEY)
+            .callback(|query| {
+                let _ = query.reply(STATE_KEY, "state-of-uav1").wait();
+            })
+            .wait()
+            .expect("state queryable");
+        let token = session
+            .liveliness()
+            .declare_token(ALIVE_KEY)
+            .wait()
+            .expect("liveliness token");
+        let stop = Arc::new(AtomicBool::new(false));
+        let publisher = {
+            let session = session.clone();
+            let stop = stop.clone();
+            std::thread::spawn(move || {
+                let mut n = 0u32;
+                // Bounded: the tests stop it long before.
+                while !stop.load(Ordering::Relaxed) && n < 600 {
+                    let _ = session.put(STATUS_KEY, format!("status {n}")).wait();
+                    n += 1;
+                    std::thread::sleep(Duration::from_millis(100));
+                }
+            })
+        };
+        Vehicle {
+            session,
+            endpoint_port: port,
+            commands,
+            stop,
+            publisher: Some(publisher),
+            _queryable: queryable,
+            _token: token,
+        }
+    }
+
+    fn tls_endpoint(&self) -> String {
+        format!("tls/127.0.0.1:{}", self.endpoint_port)
+    }
+
+    /// The commands received so far.
+    fn received_commands(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        while let Ok(Some(sample)) = self.commands.try_recv() {
+            out.push(payload(&sample));
+        }
+        out
+    }
+}
+
+impl Drop for Vehicle {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.publisher.take() {
+            let _ = t.join();
+        }
+        let _ = self.session.close().wait();
+    }
+}
+
+fn payload(sample: &Sample) -> String {
+    sample
+        .payload()
+        .try_to_string()
+        .map(|s| s.into_owned())
+        .unwrap_or_default()
+}
+
+/// A peer session connecting to `endpoint`, with `tls` (and the shipped ACL when `acl`).
+fn peer(endpoint: &str, tls: Option<&TlsFiles>, acl: bool) -> Session {
+    let acl_file = shipped_acl();
+    let config = session_config(
+        "peer",
+        &[],
+        &[endpoint.to_string()],
+        tls,
+        acl.then_some(acl_file.as_path()),
+    )
+    .expect("peer config");
+    zenoh::open(config).wait().expect("open peer session")
+}
+
+/// Whether `session` has `vehicle` among its peers within [`WAIT`].
+fn connected_to(session: &Session, vehicle: &Vehicle) -> bool {
+    let target = vehicle.session.zid();
+    let deadline = Instant::now() + WAIT;
+    while Instant::now() < deadline {
+        if session.info().peers_zid().wait().any(|z| z == target) {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    false
+}
+
+/// Puts commands on the vehicle's command key every 100 ms until the vehicle has one, or
+/// [`WAIT`] has passed; returns what the vehicle received.
+fn send_commands(sender: &Session, vehicle: &Vehicle) -> Vec<String> {
+    let deadline = Instant::now() + WAIT;
+    let mut got = Vec::new();
+    let mut n = 0;
+    while Instant::now() < deadline && got.is_empty() {
+        sender
+            .put(CMD_KEY, format!("command {n}"))
+            .wait()
+            .expect("put command");
+        n += 1;
+        std::thread::sleep(Duration::from_millis(100));
+        got = vehicle.received_commands();
+    }
+    got
+}
+
+/// What `session` learns of the vehicle within [`WAIT`]: a status sample, state replies,
+/// liveliness of the vehicle's token.
+struct Seen {
+    status: Option<String>,
+    state: Vec<String>,
+    alive: bool,
+}
+
+fn observe(session: &Session) -> Seen {
+    let alive = session
+        .liveliness()
+        .declare_subscriber("sar/*/alive/**")
+        .history(true)
+        .wait()
+        .expect("liveliness subscriber");
+    let status = session
+        .declare_subscriber("sar/*/status")
+        .wait()
+        .expect("status subscriber");
+    let first = status
+        .recv_timeout(WAIT)
+        .ok()
+        .flatten()
+        .map(|s| payload(&s));
+    let replies = session
+        .get("sar/*/state")
+        .timeout(Duration::from_secs(1))
+        .wait()
+        .expect("state query");
+    let mut state = Vec::new();
+    while let Ok(reply) = replies.recv() {
+        if let Ok(sample) = reply.result() {
+            state.push(payload(sample));
+        }
+    }
+    let mut saw_alive = false;
+    while let Ok(Some(sample)) = alive.try_recv() {
+        if sample.kind() == SampleKind::Put && sample.key_expr().as_str() == ALIVE_KEY {
+            saw_alive = true;
+        }
+    }
+    Seen {
+        status: first,
+        state,
+        alive: saw_alive,
+    }
+}
+
+#[test]
+fn the_ground_station_gets_telemetry_and_its_commands_reach_the_vehicle() {
+    let pki = make_pki("ground");
+    let vehicle = Vehicle::start(&pki.vehicle);
+    // The ground station runs the same ACL file: there the `uav1` rules apply.
+    let ground = peer(&vehicle.tls_endpoint(), Some(&pki.ground), true);
+    assert!(connected_to(&ground, &vehicle), "ground never connected");
+
+    let seen = observe(&ground);
+    let status = seen.status.expect("the ground got no status");
+    assert!(status.starts_with("status "), "{status}");
+    assert_eq!(seen.state, vec!["state-of-uav1".to_string()]);
+    assert!(
+        seen.alive,
+        "the ground did not see the vehicle's liveliness token"
+    );
+
+    let commands = send_commands(&ground, &vehicle);
+    assert!(
+        commands.iter().any(|c| c.starts_with("command ")),
+        "no command reached the vehicle: {commands:?}"
+    );
+    let _ = ground.close().wait();
+}
+
+#[test]
+fn an_intruder_with_a_valid_certificate_but_the_wrong_name_gets_nothing_and_commands_nothing() {
+    let pki = make_pki("intruder");
+    let vehicle = Vehicle::start(&pki.vehicle);
+    let intruder = peer(&vehicle.tls_endpoint(), Some(&pki.intruder), false);
+    // The TLS link is up (same CA): what stops it is the access control.
+    assert!(
+        connected_to(&intruder, &vehicle),
+        "intruder never connected"
+    );
+
+    let seen = observe(&intruder);
+    assert_eq!(seen.status, None, "the intruder received the status");
+    assert!(
+        seen.state.is_empty(),
+        "the intruder's query was answered: {:?}",
+        seen.state
+    );
+    assert!(!seen.alive, "the intruder saw the vehicle's liveliness");
+
+    let commands = send_commands(&intruder, &vehicle);
+    assert!(
+        commands.is_empty(),
+        "the intruder's commands arrived: {commands:?}"
+    );
+    let _ = intruder.close().wait();
+}
+
+#[test]
+fn a_rogue_certificate_from_another_ca_cannot_connect() {
+    let pki = make_pki("rogue");
+    let vehicle = Vehicle::start(&pki.vehicle);
+    let rogue = peer(&vehicle.tls_endpoint(), Some(&pki.rogue), false);
+    assert!(
+        !connected_to(&rogue, &vehicle),
+        "a certificate from another CA was accepted"
+    );
+    let seen = observe(&rogue);
+    assert_eq!(seen.status, None);
+    assert!(seen.state.is_empty());
+    assert!(!seen.alive);
+    let commands = send_commands(&rogue, &vehicle);
+    assert!(
+        commands.is_empty(),
+        "the rogue's commands arrived: {commands:?}"
+    );
+    let _ = rogue.close().wait();
+}
+
+#[test]
+fn a_plain_tcp_peer_gets_nothing_from_a_tls_only_vehicle() {
+    let pki = make_pki("tcp");
+    let vehicle = Vehicle::start(&pki.vehicle);
+    let plain = peer(
+        &format!("tcp/127.0.0.1:{}", vehicle.endpoint_port),
+        None,
+        false,
+    );
+    assert!(
+        !connected_to(&plain, &vehicle),
+        "a plain TCP peer connected"
+    );
+    let seen = observe(&plain);
+    assert_eq!(seen.status, None);
+    assert!(seen.state.is_empty());
+    assert!(!seen.alive);
+    let commands = send_commands(&plain, &vehicle);
+    assert!(
+        commands.is_empty(),
+        "plain TCP commands arrived: {commands:?}"
+    );
+    let _ = plain.close().wait();
+}

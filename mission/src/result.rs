@@ -1,0 +1,156 @@
+//! The mission's result file (`<output>/result.json`), which the planner stage writes when the
+//! mission ends and `launch` and the tests read: how it ended, where the target was found, the
+//! course, the final map, and the detector's rates and the loop's timing measured in flight.
+
+use crate::grid::CellId;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// Why a result file cannot be read.
+#[derive(Debug, thiserror::Error)]
+pub enum ResultError {
+    /// The file could not be read.
+    #[error("cannot read the mission result {path}: {source}")]
+    Unreadable {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The file is not a mission result.
+    #[error("mission result {path} is malformed: {source}")]
+    Malformed {
+        /// The file.
+        path: PathBuf,
+        /// The parser's error.
+        source: serde_json::Error,
+    },
+}
+
+/// Why a mission ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum MissionEnd {
+    /// The target was detected (and confirmed by the ground team).
+    Found,
+    /// The time limit ran out first.
+    TimeLimit,
+    /// The energy budget ran out first.
+    EnergyBudget,
+    /// The ground stopped the search (abort or return home); never in the simulator.
+    Aborted,
+}
+
+/// The detector's errors measured in flight against the simulated world's truth.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct InFlightRates {
+    /// Photos of the target's cell.
+    pub target_looks: u64,
+    /// Of those, how many the detector missed.
+    pub missed: u64,
+    /// Photos of empty cells.
+    pub empty_looks: u64,
+    /// Of those, how many the detector reported as a target.
+    pub false_alarms: u64,
+    /// missed / target_looks (NaN-free: 0 when no target look).
+    pub e_d: f64,
+    /// false_alarms / empty_looks.
+    pub e_f: f64,
+}
+
+/// Wall-clock timing of the loop per cell, measured by this planner process (a restarted
+/// planner times only the looks after its restart). Not part of the mission's course.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct LoopTiming {
+    /// Looks timed.
+    pub looks: usize,
+    /// Frame published → detection → map updated → next waypoint published, median, ms.
+    pub loop_median_ms: f64,
+    /// The same, 99th percentile, ms.
+    pub loop_p99_ms: f64,
+    /// The detector's own time per frame (receive → publish: tiling, inference), median, ms.
+    pub detector_median_ms: f64,
+    /// The loop less the detector's time: IPC, journal, update and planning, median, ms.
+    pub overhead_median_ms: f64,
+    /// The same, 99th percentile, ms.
+    pub overhead_p99_ms: f64,
+}
+
+impl LoopTiming {
+    /// Summarises `(loop, detector)` durations in nanoseconds.
+    pub fn from_samples(samples: &[(u64, u64)]) -> LoopTiming {
+        let quantile = |mut v: Vec<u64>, q: f64| -> f64 {
+            if v.is_empty() {
+                return 0.0;
+            }
+            v.sort_unstable();
+            let i = ((v.len() - 1) as f64 * q).round() as usize;
+            v[i] as f64 / 1e6
+        };
+        let loops: Vec<u64> = samples.iter().map(|s| s.0).collect();
+        let det: Vec<u64> = samples.iter().map(|s| s.1).collect();
+        let over: Vec<u64> = samples.iter().map(|s| s.0.saturating_sub(s.1)).collect();
+        LoopTiming {
+            looks: samples.len(),
+            loop_median_ms: quantile(loops.clone(), 0.5),
+            loop_p99_ms: quantile(loops, 0.99),
+            detector_median_ms: quantile(det, 0.5),
+            overhead_median_ms: quantile(over.clone(), 0.5),
+            overhead_p99_ms: quantile(over, 0.99),
+        }
+    }
+}
+
+/// What the planner stage writes when the mission ends (`<output>/result.json`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MissionResult {
+    /// The vehicle.
+    pub vehicle: String,
+    /// The planner flown.
+    pub planner: String,
+    /// How it ended.
+    pub end: MissionEnd,
+    /// Whether the target was found.
+    pub found: bool,
+    /// The target's cell in the simulated world.
+    pub target_cell: CellId,
+    /// Where it was found (its column and row), if found.
+    pub found_col_row: Option<(usize, usize)>,
+    /// Where it was found, local metres, if found.
+    pub found_xy_m: Option<(f64, f64)>,
+    /// Where it was found, WGS84 degrees, if found and the area has an origin.
+    pub found_lat_lon: Option<(f64, f64)>,
+    /// Mission clock at the end, seconds.
+    pub time_s: f64,
+    /// Propulsion energy, joules.
+    pub energy_j: f64,
+    /// Photos taken (applied looks).
+    pub looks: u64,
+    /// False alarms rejected by the ground.
+    pub false_alarms: u32,
+    /// Every cell photographed, in order.
+    pub visited: Vec<CellId>,
+    /// The final probability map, one value per cell.
+    pub final_map: Vec<f64>,
+    /// The detector's errors measured in this flight.
+    pub in_flight: InFlightRates,
+    /// The model card's rates, which the planner assumed.
+    pub card_e_d: f64,
+    /// The model card's false-alarm rate.
+    pub card_e_f: f64,
+    /// Wall-clock timing of the loop per cell.
+    pub timing: LoopTiming,
+}
+
+impl MissionResult {
+    /// Reads a result file.
+    pub fn load(path: &Path) -> Result<MissionResult, ResultError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ResultError::Unreadable {
+            path: path.to_owned(),
+            source,
+        })?;
+        serde_json::from_str(&text).map_err(|source| ResultError::Malformed {
+            path: path.to_owned(),
+            source,
+        })
+    }
+}

@@ -1,0 +1,1083 @@
+//! The mission file (TOML) that `launch` reads and every stage reads its own part of: the
+//! area, the prior, the simulated world, the camera, the detector, the planner, where results
+//! go, and per stage its command and restart policy.
+//!
+//! [`MissionFile::load`] refuses a bad value before anything starts, naming the key and why.
+//! Relative paths are taken relative to the mission file's folder.
+
+use serde::Deserialize;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// A value in the mission file that cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum MissionError {
+    /// The file could not be read.
+    #[error("cannot read mission file {path}: {source}")]
+    Unreadable {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The file is not valid TOML or does not match the schema.
+    #[error("mission file {path}: {message}")]
+    Syntax {
+        /// The file.
+        path: PathBuf,
+        /// The parser's message, with line and column.
+        message: String,
+    },
+    /// A value is out of range or names something that does not exist.
+    #[error("mission file {path}: `{key}` {reason}")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// The dotted key, e.g. `camera.width`.
+        key: String,
+        /// Why it is refused.
+        reason: String,
+    },
+}
+
+/// The search area and the camera's footprint on it (see the planner's grid).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AreaConfig {
+    /// Extent east, metres.
+    pub width_m: f64,
+    /// Extent north, metres.
+    pub height_m: f64,
+    /// Flight altitude above ground, metres.
+    pub altitude_m: f64,
+    /// Camera field of view across x, degrees.
+    pub fov_x_deg: f64,
+    /// Camera field of view across y, degrees.
+    pub fov_y_deg: f64,
+    /// Overlap of neighbouring footprints along x, in [0, 1).
+    #[serde(default)]
+    pub overlap_x: f64,
+    /// Overlap along y, in [0, 1).
+    #[serde(default)]
+    pub overlap_y: f64,
+    /// WGS84 latitude of the area's south-west corner, degrees.
+    pub origin_lat_deg: Option<f64>,
+    /// WGS84 longitude of the south-west corner, degrees.
+    pub origin_lon_deg: Option<f64>,
+}
+
+/// One Gaussian bump of a mixture prior, local metres.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GaussianConfig {
+    /// Mean east, metres.
+    pub x_m: f64,
+    /// Mean north, metres.
+    pub y_m: f64,
+    /// Standard deviation east, metres.
+    pub sigma_x_m: f64,
+    /// Standard deviation north, metres.
+    pub sigma_y_m: f64,
+    /// Correlation in (−1, 1).
+    #[serde(default)]
+    pub rho: f64,
+    /// Relative weight.
+    pub weight: f64,
+}
+
+/// Where the target is believed to be before the search.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum PriorConfig {
+    /// Every cell alike.
+    Uniform,
+    /// A mixture of Gaussians plus an optional uniform share.
+    GaussianMixture {
+        /// The bumps.
+        components: Vec<GaussianConfig>,
+        /// Share of the mass spread evenly, in [0, 1).
+        #[serde(default)]
+        uniform_weight: f64,
+    },
+    /// A PNG or CSV raster resampled to the grid.
+    Raster {
+        /// The raster file.
+        path: PathBuf,
+    },
+}
+
+/// The simulated world: where the target really is.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WorldConfig {
+    /// The target, east of the origin, metres.
+    pub target_x_m: f64,
+    /// The target, north of the origin, metres.
+    pub target_y_m: f64,
+    /// Seed of the camera's frame choice (reproducible per cell and visit).
+    #[serde(default)]
+    pub seed: u64,
+}
+
+/// Where frames come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CameraSource {
+    /// Simulated flight over the world, showing real frames.
+    Sim,
+    /// A folder of images replayed in order.
+    Folder,
+}
+
+/// The pixel format the camera sends, as the mission file names it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CameraFormat {
+    /// 8-bit gray (a thermal camera's output).
+    Gray8,
+    /// 8-bit red, green, blue.
+    Rgb8,
+}
+
+impl CameraFormat {
+    /// The frame header's pixel format for this output.
+    pub fn pixel_format(self) -> messages::PixelFormat {
+        match self {
+            Self::Gray8 => messages::PixelFormat::Gray8,
+            Self::Rgb8 => messages::PixelFormat::Rgb8,
+        }
+    }
+}
+
+/// The camera stage.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraConfig {
+    /// `sim` or `folder`.
+    pub source: CameraSource,
+    /// (sim) Frames that show the target, shown over the target's cell.
+    #[serde(default)]
+    pub target_frames: Option<PathBuf>,
+    /// (sim) Frames of empty ground, shown everywhere else.
+    #[serde(default)]
+    pub empty_frames: Option<PathBuf>,
+    /// (folder) The images to replay.
+    #[serde(default)]
+    pub folder: Option<PathBuf>,
+    /// Output width in pixels (at most 3840).
+    pub width: u32,
+    /// Output height in pixels (at most 2160).
+    pub height: u32,
+    /// Output pixel format: `gray8` or `rgb8`.
+    pub format: CameraFormat,
+    /// Simulated-clock speed: 0 runs as fast as the loop allows, 1 in real time, 10 ten times
+    /// faster than real time.
+    #[serde(default)]
+    pub time_scale: f64,
+    /// Camera id written into each frame header.
+    #[serde(default)]
+    pub camera_id: u32,
+}
+
+/// The detector stage.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DetectorConfig {
+    /// The ONNX model; its card is beside it with the extension `.json`.
+    pub model: PathBuf,
+    /// ONNX Runtime threads.
+    #[serde(default = "default_threads")]
+    pub threads: usize,
+    /// Overlap of neighbouring tiles, in [0, 0.9].
+    #[serde(default = "default_overlap")]
+    pub tile_overlap: f64,
+}
+
+fn default_threads() -> usize {
+    2
+}
+fn default_overlap() -> f64 {
+    0.25
+}
+
+/// Who answers a positive detection.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum GroundCheck {
+    /// A simulated ground team answers from the simulated world after Δ_f.
+    Simulated,
+    /// The ground station answers through telemetry; without a word within
+    /// `planner.verdict_wait_ms` the search goes on and the alert stays open.
+    Remote,
+}
+
+/// Which planner flies, as the mission file names it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PlannerChoice {
+    /// Our gain-rate planner (beyond the paper).
+    GainRate,
+    /// The paper's windowing planner (Algorithm 1); needs `planner.window`.
+    Windowing,
+    /// The zigzag sweep.
+    Zigzag,
+    /// The paper's naive planner: the likeliest cell next.
+    Naive,
+    /// Lin & Goodrich (2014).
+    LinGoodrich,
+}
+
+impl PlannerChoice {
+    /// The name in the mission file.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::GainRate => "gain-rate",
+            Self::Windowing => "windowing",
+            Self::Zigzag => "zigzag",
+            Self::Naive => "naive",
+            Self::LinGoodrich => "lin-goodrich",
+        }
+    }
+}
+
+/// The planner stage.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlannerConfig {
+    /// Planner: `gain-rate`, `windowing`, `zigzag`, `naive` or `lin-goodrich`.
+    pub kind: PlannerChoice,
+    /// Window W of the windowing planner.
+    #[serde(default)]
+    pub window: Option<usize>,
+    /// Cruise speed, m/s.
+    pub speed_mps: f64,
+    /// Hover time per photo, seconds.
+    pub hover_s: f64,
+    /// Ground check time per positive detection (Δ_f), seconds.
+    pub false_alarm_delay_s: f64,
+    /// Mission clock limit, seconds.
+    pub time_limit_s: f64,
+    /// Propulsion energy budget, joules.
+    pub energy_budget_j: f64,
+    /// Wait this long for a detection before sending the waypoint again, milliseconds.
+    #[serde(default = "default_rerequest")]
+    pub rerequest_ms: u64,
+    /// Who answers positive detections.
+    #[serde(default = "default_ground")]
+    pub ground: GroundCheck,
+    /// (remote ground) How long the drone holds over a positive detection for the ground's
+    /// word before it searches on, milliseconds of wall-clock time.
+    #[serde(default = "default_verdict_wait")]
+    pub verdict_wait_ms: u64,
+}
+
+fn default_rerequest() -> u64 {
+    500
+}
+fn default_verdict_wait() -> u64 {
+    30_000
+}
+
+/// TLS files of a zenoh session (PEM); mutual authentication: each side shows a certificate
+/// signed by `root_ca` and checks the other's.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TlsConfig {
+    /// The certificate authority both sides trust.
+    pub root_ca: PathBuf,
+    /// This side's certificate.
+    pub cert: PathBuf,
+    /// This side's private key.
+    pub key: PathBuf,
+}
+
+/// The telemetry stage: the bridge to the ground over zenoh.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TelemetryConfig {
+    /// First component of every zenoh key (`<prefix>/<vehicle>/…`).
+    #[serde(default = "default_prefix")]
+    pub prefix: String,
+    /// Endpoints the vehicle listens on (e.g. `tcp/127.0.0.1:7447`, `tls/0.0.0.0:7447`).
+    #[serde(default)]
+    pub listen: Vec<String>,
+    /// Endpoints it connects to (a router, or a ground station that listens).
+    #[serde(default)]
+    pub connect: Vec<String>,
+    /// Most map deltas per second sent to the ground.
+    #[serde(default = "default_map_rate")]
+    pub map_rate_hz: f64,
+    /// A command older than this when it arrives is refused as stale, seconds.
+    #[serde(default = "default_command_ttl")]
+    pub command_ttl_s: f64,
+    /// TLS with mutual authentication; required for `tls/` endpoints.
+    #[serde(default)]
+    pub tls: Option<TlsConfig>,
+    /// A zenoh access-control file (JSON5, zenoh's `access_control` section).
+    #[serde(default)]
+    pub access_control: Option<PathBuf>,
+}
+
+fn default_prefix() -> String {
+    "sar".into()
+}
+fn default_map_rate() -> f64 {
+    5.0
+}
+fn default_command_ttl() -> f64 {
+    60.0
+}
+fn default_ground() -> GroundCheck {
+    GroundCheck::Simulated
+}
+
+/// When launch restarts a stage.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RestartPolicy {
+    /// Never.
+    Never,
+    /// When it exits with an error or is killed by a signal.
+    OnFailure,
+    /// Whenever it exits before the mission ends.
+    Always,
+}
+
+/// How the kernel shares the CPU between a stage and the others.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Scheduling {
+    /// The ordinary time-sharing policy, weighted by `nice`.
+    #[default]
+    Normal,
+    /// Linux `SCHED_IDLE`: the stage runs only on a core no other stage wants, and yields it
+    /// at once when one does. For best-effort stages (telemetry) on a vehicle whose loop keeps
+    /// every core busy: a niced stage still takes its weighted share, an idle one takes none.
+    Idle,
+}
+
+/// How launch runs one stage.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StageConfig {
+    /// The program: a path, or a name looked up beside `launch` and then on `PATH`.
+    pub command: String,
+    /// Arguments after the ones launch adds (`--mission FILE`).
+    #[serde(default)]
+    pub args: Vec<String>,
+    /// When to restart it.
+    #[serde(default = "default_restart")]
+    pub restart: RestartPolicy,
+    /// Restarts allowed before the mission is given up.
+    #[serde(default = "default_max_restarts")]
+    pub max_restarts: u32,
+    /// Delay before the first restart, milliseconds; doubled on each restart in a row.
+    #[serde(default = "default_backoff")]
+    pub backoff_ms: u64,
+    /// Longest delay between restarts, milliseconds.
+    #[serde(default = "default_backoff_max")]
+    pub backoff_max_ms: u64,
+    /// Scheduling niceness, 0 (as launch) to 19 (yields the CPU to every other stage): a
+    /// best-effort stage such as telemetry runs niced so it never takes the loop's cores.
+    #[serde(default)]
+    pub nice: i32,
+    /// The scheduling policy; under `idle`, `nice` has no effect.
+    #[serde(default)]
+    pub scheduling: Scheduling,
+}
+
+fn default_restart() -> RestartPolicy {
+    RestartPolicy::OnFailure
+}
+fn default_max_restarts() -> u32 {
+    10
+}
+fn default_backoff() -> u64 {
+    50
+}
+fn default_backoff_max() -> u64 {
+    2000
+}
+
+/// Where a mission writes its journal and result.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OutputConfig {
+    /// The folder; created if missing.
+    pub dir: PathBuf,
+}
+
+impl OutputConfig {
+    /// The planner's journal of applied observations.
+    pub fn journal(&self) -> PathBuf {
+        self.dir.join("journal.jsonl")
+    }
+
+    /// Where telemetry keeps the alerts the ground has not answered.
+    pub fn alerts(&self) -> PathBuf {
+        self.dir.join("alerts")
+    }
+
+    /// The mission result written by the planner when the mission ends.
+    pub fn result(&self) -> PathBuf {
+        self.dir.join("result.json")
+    }
+}
+
+/// `path` with `.` and `name/..` pairs taken out, without asking the file system (a path
+/// may name a folder that does not exist yet).
+fn lexically_normal(path: &Path) -> PathBuf {
+    use std::path::Component;
+    let mut out = PathBuf::new();
+    for c in path.components() {
+        match c {
+            Component::CurDir => {}
+            Component::ParentDir
+                if matches!(out.components().next_back(), Some(Component::Normal(_))) =>
+            {
+                out.pop();
+            }
+            other => out.push(other.as_os_str()),
+        }
+    }
+    out
+}
+
+/// The stages every mission file names.
+pub const STAGES: [&str; 3] = ["camera", "detector", "planner"];
+/// The stages a mission file may add.
+pub const OPTIONAL_STAGES: [&str; 1] = ["telemetry"];
+
+/// How much the stages log; `RUST_LOG`, when set where `launch` runs, overrides it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LogLevel {
+    /// Errors only.
+    Error,
+    /// Errors and warnings (refused input, re-requests, deferred checks).
+    Warn,
+    /// Also start, stop and mission events.
+    #[default]
+    Info,
+    /// Also one line per frame.
+    Debug,
+    /// Everything.
+    Trace,
+}
+
+impl LogLevel {
+    /// The level as `RUST_LOG` names it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Error => "error",
+            Self::Warn => "warn",
+            Self::Info => "info",
+            Self::Debug => "debug",
+            Self::Trace => "trace",
+        }
+    }
+}
+
+/// A whole mission file.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MissionFile {
+    /// Vehicle id: names the shared-memory services (letters, digits, '-', '_').
+    pub vehicle: String,
+    /// The search area.
+    pub area: AreaConfig,
+    /// The prior.
+    pub prior: PriorConfig,
+    /// The simulated world.
+    pub world: WorldConfig,
+    /// The camera stage.
+    pub camera: CameraConfig,
+    /// The detector stage.
+    pub detector: DetectorConfig,
+    /// The planner stage.
+    pub planner: PlannerConfig,
+    /// The bridge to the ground; required when `[stages.telemetry]` is given.
+    #[serde(default)]
+    pub telemetry: Option<TelemetryConfig>,
+    /// Outputs.
+    pub output: OutputConfig,
+    /// How launch runs each stage, by name.
+    pub stages: BTreeMap<String, StageConfig>,
+    /// How much the stages log (`info` when not given).
+    #[serde(default)]
+    pub log: LogLevel,
+}
+
+impl MissionFile {
+    /// Reads, parses and checks `path`; relative paths in it become relative to its folder.
+    pub fn load(path: &Path) -> Result<MissionFile, MissionError> {
+        let text = std::fs::read_to_string(path).map_err(|source| MissionError::Unreadable {
+            path: path.to_owned(),
+            source,
+        })?;
+        Self::parse(&text, path)
+    }
+
+    /// Parses and checks mission text that came from `path`.
+    pub fn parse(text: &str, path: &Path) -> Result<MissionFile, MissionError> {
+        let mut m: MissionFile = toml::from_str(text).map_err(|e| MissionError::Syntax {
+            path: path.to_owned(),
+            message: e.to_string(),
+        })?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        m.resolve_paths(base);
+        m.validate(path)?;
+        Ok(m)
+    }
+
+    fn resolve_paths(&mut self, base: &Path) {
+        let fix = |p: &mut PathBuf| {
+            if p.is_relative() {
+                *p = lexically_normal(&base.join(&*p));
+            }
+        };
+        if let PriorConfig::Raster { path } = &mut self.prior {
+            fix(path);
+        }
+        for p in [
+            &mut self.camera.target_frames,
+            &mut self.camera.empty_frames,
+            &mut self.camera.folder,
+        ]
+        .into_iter()
+        .flatten()
+        {
+            fix(p);
+        }
+        fix(&mut self.detector.model);
+        fix(&mut self.output.dir);
+        if let Some(t) = &mut self.telemetry {
+            if let Some(tls) = &mut t.tls {
+                fix(&mut tls.root_ca);
+                fix(&mut tls.cert);
+                fix(&mut tls.key);
+            }
+            if let Some(acl) = &mut t.access_control {
+                fix(acl);
+            }
+        }
+    }
+
+    /// The stages launch runs, in start order: the required [`STAGES`], then telemetry when
+    /// the mission file has a `[stages.telemetry]`.
+    pub fn stage_names(&self) -> Vec<&'static str> {
+        let mut names = STAGES.to_vec();
+        names.extend(
+            OPTIONAL_STAGES
+                .into_iter()
+                .filter(|n| self.stages.contains_key(*n)),
+        );
+        names
+    }
+
+    /// Bytes of one output frame.
+    pub fn frame_bytes(&self) -> usize {
+        let bpp = self.camera.format.pixel_format().bytes_per_pixel();
+        self.camera.width as usize * self.camera.height as usize * bpp
+    }
+
+    fn validate(&self, path: &Path) -> Result<(), MissionError> {
+        let bad = |key: &str, reason: String| MissionError::Invalid {
+            path: path.to_owned(),
+            key: key.to_owned(),
+            reason,
+        };
+        messages::validate_vehicle_id(&self.vehicle).map_err(|e| bad("vehicle", e.to_string()))?;
+        let positive = |key: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(bad(key, format!("must be a positive number, got {v}")))
+            }
+        };
+        let a = &self.area;
+        positive("area.width_m", a.width_m)?;
+        positive("area.height_m", a.height_m)?;
+        positive("area.altitude_m", a.altitude_m)?;
+        for (key, v) in [
+            ("area.fov_x_deg", a.fov_x_deg),
+            ("area.fov_y_deg", a.fov_y_deg),
+        ] {
+            if !(v > 0.0 && v < 180.0) {
+                return Err(bad(key, format!("must lie in (0, 180) degrees, got {v}")));
+            }
+        }
+        for (key, v) in [
+            ("area.overlap_x", a.overlap_x),
+            ("area.overlap_y", a.overlap_y),
+        ] {
+            if !(0.0..1.0).contains(&v) {
+                return Err(bad(key, format!("must lie in [0, 1), got {v}")));
+            }
+        }
+        match (a.origin_lat_deg, a.origin_lon_deg) {
+            (None, None) => {}
+            (Some(lat), Some(lon)) => {
+                if !(-90.0..=90.0).contains(&lat) {
+                    return Err(bad(
+                        "area.origin_lat_deg",
+                        format!("must lie in [-90, 90], got {lat}"),
+                    ));
+                }
+                if !(-180.0..=180.0).contains(&lon) {
+                    return Err(bad(
+                        "area.origin_lon_deg",
+                        format!("must lie in [-180, 180], got {lon}"),
+                    ));
+                }
+            }
+            _ => {
+                return Err(bad(
+                    "area.origin_lat_deg",
+                    "and `area.origin_lon_deg` must be given together".into(),
+                ));
+            }
+        }
+        match &self.prior {
+            PriorConfig::Uniform => {}
+            PriorConfig::GaussianMixture {
+                components,
+                uniform_weight,
+            } => {
+                if components.is_empty() {
+                    return Err(bad(
+                        "prior.components",
+                        "must hold at least one component".into(),
+                    ));
+                }
+                if !(0.0..1.0).contains(uniform_weight) {
+                    return Err(bad(
+                        "prior.uniform_weight",
+                        format!("must lie in [0, 1), got {uniform_weight}"),
+                    ));
+                }
+                for (i, c) in components.iter().enumerate() {
+                    let key = |f: &str| format!("prior.components[{i}].{f}");
+                    positive(&key("sigma_x_m"), c.sigma_x_m)?;
+                    positive(&key("sigma_y_m"), c.sigma_y_m)?;
+                    positive(&key("weight"), c.weight)?;
+                    if !c.x_m.is_finite() || !c.y_m.is_finite() {
+                        return Err(bad(&key("x_m"), "and y_m must be finite".into()));
+                    }
+                    if !(c.rho > -1.0 && c.rho < 1.0) {
+                        return Err(bad(
+                            &key("rho"),
+                            format!("must lie in (-1, 1), got {}", c.rho),
+                        ));
+                    }
+                }
+            }
+            PriorConfig::Raster { path: p } => {
+                if !p.is_file() {
+                    return Err(bad(
+                        "prior.path",
+                        format!("names {} which is not a file", p.display()),
+                    ));
+                }
+            }
+        }
+        let w = &self.world;
+        if !(w.target_x_m >= 0.0 && w.target_x_m <= a.width_m) {
+            return Err(bad(
+                "world.target_x_m",
+                format!(
+                    "must lie in the area, [0, {}] m, got {}",
+                    a.width_m, w.target_x_m
+                ),
+            ));
+        }
+        if !(w.target_y_m >= 0.0 && w.target_y_m <= a.height_m) {
+            return Err(bad(
+                "world.target_y_m",
+                format!(
+                    "must lie in the area, [0, {}] m, got {}",
+                    a.height_m, w.target_y_m
+                ),
+            ));
+        }
+        let c = &self.camera;
+        if c.width == 0 || c.width > 3840 {
+            return Err(bad(
+                "camera.width",
+                format!("must lie in 1..=3840 pixels, got {}", c.width),
+            ));
+        }
+        if c.height == 0 || c.height > 2160 {
+            return Err(bad(
+                "camera.height",
+                format!("must lie in 1..=2160 pixels, got {}", c.height),
+            ));
+        }
+        if !(c.time_scale.is_finite() && c.time_scale >= 0.0) {
+            return Err(bad(
+                "camera.time_scale",
+                format!(
+                    "must be 0 (as fast as possible) or a positive multiple of real time, got {}",
+                    c.time_scale
+                ),
+            ));
+        }
+        let dir_key = |key: &str, p: &Option<PathBuf>| match p {
+            Some(p) if p.is_dir() => Ok(()),
+            Some(p) => Err(bad(
+                key,
+                format!("names {} which is not a folder", p.display()),
+            )),
+            None => Err(bad(key, "is required for this camera source".into())),
+        };
+        match c.source {
+            CameraSource::Sim => {
+                dir_key("camera.target_frames", &c.target_frames)?;
+                dir_key("camera.empty_frames", &c.empty_frames)?;
+            }
+            CameraSource::Folder => dir_key("camera.folder", &c.folder)?,
+        }
+        let d = &self.detector;
+        if !d.model.is_file() {
+            return Err(bad(
+                "detector.model",
+                format!("names {} which is not a file", d.model.display()),
+            ));
+        }
+        if !d.model.with_extension("json").is_file() {
+            return Err(bad(
+                "detector.model",
+                format!(
+                    "has no model card {}",
+                    d.model.with_extension("json").display()
+                ),
+            ));
+        }
+        if d.threads == 0 || d.threads > 64 {
+            return Err(bad(
+                "detector.threads",
+                format!("must lie in 1..=64, got {}", d.threads),
+            ));
+        }
+        if !(0.0..=0.9).contains(&d.tile_overlap) {
+            return Err(bad(
+                "detector.tile_overlap",
+                format!("must lie in [0, 0.9], got {}", d.tile_overlap),
+            ));
+        }
+        let p = &self.planner;
+        match (p.kind, p.window) {
+            (PlannerChoice::Windowing, None) => {
+                return Err(bad(
+                    "planner.window",
+                    "is required for the windowing planner".into(),
+                ));
+            }
+            (PlannerChoice::Windowing, Some(0)) => {
+                return Err(bad("planner.window", "must be at least 1".into()));
+            }
+            (PlannerChoice::Windowing, _) | (_, None) => {}
+            (_, Some(_)) => {
+                return Err(bad(
+                    "planner.window",
+                    "applies only to the windowing planner".into(),
+                ));
+            }
+        }
+        positive("planner.speed_mps", p.speed_mps)?;
+        positive("planner.time_limit_s", p.time_limit_s)?;
+        positive("planner.energy_budget_j", p.energy_budget_j)?;
+        for (key, v) in [
+            ("planner.hover_s", p.hover_s),
+            ("planner.false_alarm_delay_s", p.false_alarm_delay_s),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(bad(key, format!("must be zero or positive, got {v}")));
+            }
+        }
+        if p.rerequest_ms < 50 {
+            return Err(bad(
+                "planner.rerequest_ms",
+                format!("must be at least 50 ms, got {}", p.rerequest_ms),
+            ));
+        }
+        for name in STAGES {
+            if !self.stages.contains_key(name) {
+                return Err(bad(
+                    &format!("stages.{name}"),
+                    "is missing: every stage needs a command".into(),
+                ));
+            }
+        }
+        if p.ground == GroundCheck::Remote && p.verdict_wait_ms == 0 {
+            return Err(bad(
+                "planner.verdict_wait_ms",
+                "must be positive with a remote ground".into(),
+            ));
+        }
+        match (&self.telemetry, self.stages.contains_key("telemetry")) {
+            (Some(t), true) => self.validate_telemetry(t, path)?,
+            (None, true) => {
+                return Err(bad(
+                    "telemetry",
+                    "is missing: `[stages.telemetry]` needs a `[telemetry]` section".into(),
+                ));
+            }
+            (_, false) if p.ground == GroundCheck::Remote => {
+                return Err(bad(
+                    "planner.ground",
+                    "is \"remote\", but no telemetry stage carries the ground's word: add `[stages.telemetry]`".into(),
+                ));
+            }
+            (_, false) => {}
+        }
+        for (name, s) in &self.stages {
+            if !STAGES.contains(&name.as_str()) && !OPTIONAL_STAGES.contains(&name.as_str()) {
+                return Err(bad(
+                    &format!("stages.{name}"),
+                    format!(
+                        "is not a stage; the stages are {STAGES:?} and optionally {OPTIONAL_STAGES:?}"
+                    ),
+                ));
+            }
+            if s.command.trim().is_empty() {
+                return Err(bad(&format!("stages.{name}.command"), "is empty".into()));
+            }
+            if !(0..=19).contains(&s.nice) {
+                return Err(bad(
+                    &format!("stages.{name}.nice"),
+                    format!("must lie in 0..=19, got {}", s.nice),
+                ));
+            }
+            if s.backoff_max_ms < s.backoff_ms {
+                return Err(bad(
+                    &format!("stages.{name}.backoff_max_ms"),
+                    format!("must be at least backoff_ms ({})", s.backoff_ms),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+impl MissionFile {
+    fn validate_telemetry(&self, t: &TelemetryConfig, path: &Path) -> Result<(), MissionError> {
+        let bad = |key: &str, reason: String| MissionError::Invalid {
+            path: path.to_owned(),
+            key: format!("telemetry.{key}"),
+            reason,
+        };
+        let key_chunk = |c: &str| {
+            !c.is_empty()
+                && c.bytes()
+                    .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_')
+        };
+        if !t.prefix.split('/').all(key_chunk) {
+            return Err(bad(
+                "prefix",
+                format!(
+                    "{:?} is not a zenoh key prefix: use letters, digits, '-', '_' and '/' between parts",
+                    t.prefix
+                ),
+            ));
+        }
+        if t.listen.is_empty() && t.connect.is_empty() {
+            return Err(bad(
+                "listen",
+                "and `telemetry.connect` are both empty: the vehicle could reach no ground station"
+                    .into(),
+            ));
+        }
+        for (key, list) in [("listen", &t.listen), ("connect", &t.connect)] {
+            for (i, e) in list.iter().enumerate() {
+                let Some((proto, addr)) = e.split_once('/') else {
+                    return Err(bad(
+                        &format!("{key}[{i}]"),
+                        format!("{e:?} is not an endpoint like \"tcp/127.0.0.1:7447\""),
+                    ));
+                };
+                if !matches!(proto, "tcp" | "tls") || addr.is_empty() {
+                    return Err(bad(
+                        &format!("{key}[{i}]"),
+                        format!("{e:?}: the vehicle speaks tcp/ or tls/ endpoints"),
+                    ));
+                }
+                if proto == "tls" && t.tls.is_none() {
+                    return Err(bad(
+                        &format!("{key}[{i}]"),
+                        format!("{e:?} is a TLS endpoint, but `telemetry.tls` is not given"),
+                    ));
+                }
+            }
+        }
+        if !(t.map_rate_hz.is_finite() && t.map_rate_hz > 0.0 && t.map_rate_hz <= 100.0) {
+            return Err(bad(
+                "map_rate_hz",
+                format!("must lie in (0, 100], got {}", t.map_rate_hz),
+            ));
+        }
+        if !(t.command_ttl_s.is_finite() && t.command_ttl_s > 0.0) {
+            return Err(bad(
+                "command_ttl_s",
+                format!("must be a positive number, got {}", t.command_ttl_s),
+            ));
+        }
+        if let Some(tls) = &t.tls {
+            for (key, file) in [
+                ("tls.root_ca", &tls.root_ca),
+                ("tls.cert", &tls.cert),
+                ("tls.key", &tls.key),
+            ] {
+                if !file.is_file() {
+                    return Err(bad(key, format!("{} is not a file", file.display())));
+                }
+            }
+        }
+        if let Some(acl) = &t.access_control {
+            if !acl.is_file() {
+                return Err(bad(
+                    "access_control",
+                    format!("{} is not a file", acl.display()),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A valid mission whose model, card and frame folders are made in a fresh folder.
+    fn valid() -> String {
+        let dir = std::env::temp_dir().join(format!("mission-test-{}", std::process::id()));
+        std::fs::create_dir_all(dir.join("frames")).expect("temp folder");
+        std::fs::write(dir.join("m.onnx"), b"x").expect("model");
+        std::fs::write(dir.join("m.json"), b"{}").expect("card");
+        let dir = dir.display();
+        format!(
+            r#"
+vehicle = "t1"
+[area]
+width_m = 300.0
+height_m = 200.0
+altitude_m = 25.0
+fov_x_deg = 70.6
+fov_y_deg = 55.9
+[prior]
+kind = "gaussian-mixture"
+components = [{{ x_m = 100.0, y_m = 100.0, sigma_x_m = 50.0, sigma_y_m = 50.0, weight = 1.0 }}]
+[world]
+target_x_m = 120.0
+target_y_m = 90.0
+[camera]
+source = "sim"
+target_frames = "{dir}/frames"
+empty_frames = "{dir}/frames"
+width = 640
+height = 512
+format = "gray8"
+[detector]
+model = "{dir}/m.onnx"
+[planner]
+kind = "gain-rate"
+speed_mps = 20.0
+hover_s = 3.0
+false_alarm_delay_s = 60.0
+time_limit_s = 100000.0
+energy_budget_j = 5e7
+[output]
+dir = "out"
+[stages.camera]
+command = "camera-stage"
+[stages.detector]
+command = "detector-stage"
+[stages.planner]
+command = "planner-stage"
+"#
+        )
+    }
+
+    #[test]
+    fn accepts_a_valid_file_and_resolves_relative_paths() {
+        let text = valid().replace("dir = \"out\"", "dir = \"../x/./out\"");
+        let m = MissionFile::parse(&text, Path::new("/base/m.toml")).expect("valid");
+        assert_eq!(m.output.dir, Path::new("/x/out"));
+        assert_eq!(m.frame_bytes(), 640 * 512);
+        assert_eq!(m.stages["camera"].restart, RestartPolicy::OnFailure);
+    }
+
+    #[test]
+    fn refuses_a_missing_model_by_key() {
+        let text = valid().replace("m.onnx", "missing.onnx");
+        let e = MissionFile::parse(&text, Path::new("m.toml")).unwrap_err();
+        assert!(e.to_string().contains("`detector.model` names"), "{e}");
+    }
+
+    #[test]
+    fn names_the_key_of_a_bad_value() {
+        let text = valid().replace("width = 640", "width = 5000");
+        let e = MissionFile::parse(&text, Path::new("m.toml")).unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("`camera.width` must lie in 1..=3840"),
+            "{e}"
+        );
+        let text = valid().replace("target_x_m = 120.0", "target_x_m = 900.0");
+        let e = MissionFile::parse(&text, Path::new("m.toml")).unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("`world.target_x_m` must lie in the area"),
+            "{e}"
+        );
+        let text = valid().replace("[stages.planner]\ncommand = \"planner-stage\"", "");
+        let e = MissionFile::parse(&text, Path::new("m.toml")).unwrap_err();
+        assert!(e.to_string().contains("`stages.planner` is missing"), "{e}");
+    }
+
+    #[test]
+    fn refuses_unknown_keys_with_their_line() {
+        let text = valid().replace("hover_s = 3.0", "hover_s = 3.0\nhovr = 1");
+        let e = MissionFile::parse(&text, Path::new("m.toml")).unwrap_err();
+        let s = e.to_string();
+        assert!(s.contains("hovr") && s.contains("line"), "{s}");
+    }
+
+    #[test]
+    fn a_telemetry_stage_needs_its_section_and_usable_endpoints() {
+        let stage = "\n[stages.telemetry]\ncommand = \"telemetry-stage\"\n";
+        let section = |body: &str| format!("\n[telemetry]\n{body}\n");
+        let parse = |text: String| MissionFile::parse(&text, Path::new("m.toml"));
+        let e = parse(valid() + stage).unwrap_err();
+        assert!(e.to_string().contains("`telemetry` is missing"), "{e}");
+        let e = parse(valid() + &section("listen = []") + stage).unwrap_err();
+        assert!(e.to_string().contains("`telemetry.listen`"), "{e}");
+        let e = parse(valid() + &section("listen = [\"udp/1.2.3.4:1\"]") + stage).unwrap_err();
+        assert!(e.to_string().contains("`telemetry.listen[0]`"), "{e}");
+        let e = parse(valid() + &section("listen = [\"tls/127.0.0.1:7447\"]") + stage).unwrap_err();
+        assert!(
+            e.to_string().contains("`telemetry.tls` is not given"),
+            "{e}"
+        );
+        let e = parse(
+            valid() + &section("listen = [\"tcp/127.0.0.1:7447\"]\nprefix = \"a//b\"") + stage,
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("`telemetry.prefix`"), "{e}");
+        let m =
+            parse(valid() + &section("listen = [\"tcp/127.0.0.1:7447\"]") + stage).expect("valid");
+        assert_eq!(
+            m.stage_names(),
+            ["camera", "detector", "planner", "telemetry"]
+        );
+        assert_eq!(m.telemetry.expect("section").prefix, "sar");
+    }
+
+    #[test]
+    fn a_remote_ground_needs_a_telemetry_stage() {
+        let text = valid().replace("hover_s = 3.0", "hover_s = 3.0\nground = \"remote\"");
+        let e = MissionFile::parse(&text, Path::new("m.toml")).unwrap_err();
+        assert!(e.to_string().contains("`planner.ground`"), "{e}");
+    }
+}

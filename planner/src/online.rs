@@ -1,0 +1,1179 @@
+//! A mission flown online: observations arrive one at a time from outside (the detector of a
+//! real or simulated vehicle), instead of from the simulator's sensor in [`crate::sim`].
+//!
+//! [`OnlineMission`] holds the belief, the planner, the mission clock and energy, and the look
+//! it waits for. The planner is asked for a cell exactly once per look ([`OnlineMission::pending`]
+//! returns the same look until its observation is applied), so planners whose internal
+//! counters assume one observation per call do not drift when a frame is lost, resent or
+//! answered twice: a repeated observation of an applied look is recognised by its sequence
+//! number and ignored.
+//!
+//! A positive detection goes to a ground check: the mission waits, hovering, for a
+//! [`Verdict`]. Confirmed: the target is found (the clock stops at the look, as in
+//! [`crate::sim`]). Rejected: the cell is ruled out ([`Belief::reject_false_alarm`]), the check's
+//! Δ_f is charged at hover power, and the search goes on.
+//!
+//! Every state change is a [`LookRecord`]; replaying the records of a journal on a fresh mission
+//! rebuilds the same state exactly (the planners are deterministic), which is how the planner
+//! stage recovers after a restart.
+
+use crate::belief::{Belief, SensorModel};
+use crate::energy::FlightEnergy;
+use crate::planners::Kinematics;
+use crate::planners::{Planner, PlannerError, PlannerKind, SearchState};
+use crate::prior::{Gaussian2, MixtureSpec, Prior, PriorError};
+use mission::grid::{CellId, Grid};
+pub use mission::result::MissionEnd;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeSet;
+
+/// The parameters of a mission that are the same for every planner.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MissionParams {
+    /// Cruise speed and hover time per photo.
+    pub kinematics: Kinematics,
+    /// Extra time per false alarm while the ground team checks the cell, seconds. The drone
+    /// hovers meanwhile (charged at hover power).
+    pub false_alarm_delay_s: f64,
+    /// The mission is abandoned when its clock passes this, seconds.
+    pub time_limit_s: f64,
+    /// The mission is abandoned when the propulsion energy passes this, joules.
+    pub energy_budget_j: f64,
+    /// Power at cruise and in hover.
+    pub energy: FlightEnergy,
+}
+
+/// What the ground team says of a positive detection.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Verdict {
+    /// The target is there: the mission ends, found.
+    Confirmed,
+    /// A false alarm: the cell is ruled out and the search goes on.
+    Rejected,
+}
+
+/// A new prior from the ground: one Gaussian bump plus a uniform share (local metres).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PriorUpdate {
+    /// Mean east, metres.
+    pub x_m: f64,
+    /// Mean north, metres.
+    pub y_m: f64,
+    /// Standard deviation, metres.
+    pub sigma_m: f64,
+    /// Share of the mass spread evenly, in [0, 1).
+    pub uniform_weight: f64,
+}
+
+impl PriorUpdate {
+    /// The prior over `grid`; refused when the bump's centre lies outside the area or a value
+    /// is out of range.
+    pub fn prior(&self, grid: &Grid) -> Result<Prior, PriorError> {
+        let (w, h) = (
+            grid.cols as f64 * grid.cell_w,
+            grid.rows as f64 * grid.cell_h,
+        );
+        if !(self.x_m >= 0.0 && self.x_m <= w && self.y_m >= 0.0 && self.y_m <= h) {
+            return Err(PriorError::BadMixture(format!(
+                "centre ({}, {}) m lies outside the area of {w:.0} m × {h:.0} m",
+                self.x_m, self.y_m
+            )));
+        }
+        if !(0.0..1.0).contains(&self.uniform_weight) {
+            return Err(PriorError::BadMixture(format!(
+                "uniform weight {} is not in [0, 1)",
+                self.uniform_weight
+            )));
+        }
+        Prior::mixture(
+            grid,
+            &MixtureSpec {
+                components: vec![Gaussian2 {
+                    mean_x: self.x_m,
+                    mean_y: self.y_m,
+                    sigma_x: self.sigma_m,
+                    sigma_y: self.sigma_m,
+                    rho: 0.0,
+                    weight: 1.0,
+                }],
+                uniform_weight: self.uniform_weight,
+            },
+        )
+    }
+}
+
+/// What a ground command asks of the mission (the id travels beside it).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum GroundCommand {
+    /// The ground's verdict on the alert of `look` at `cell`.
+    Verdict {
+        /// The alert's look.
+        look: u64,
+        /// Its cell, checked against the look's.
+        cell: CellId,
+        /// The verdict.
+        verdict: Verdict,
+    },
+    /// Stop the search: hold (`home` false) or fly back to the start.
+    Stop {
+        /// Fly back to the start.
+        home: bool,
+    },
+    /// Replace the prior.
+    NewPrior(PriorUpdate),
+}
+
+/// Why a ground command was refused; the mission is unchanged.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CommandRefused {
+    /// Id 0 is reserved for commands that could not be read.
+    #[error("command id 0 is reserved")]
+    NoId,
+    /// The mission is over.
+    #[error("the mission has ended ({0:?})")]
+    Ended(MissionEnd),
+    /// No alert of that look waits for a verdict.
+    #[error("look {look} has no open alert (open: {open:?})")]
+    NoOpenAlert {
+        /// The look named.
+        look: u64,
+        /// The looks whose alerts are open.
+        open: Vec<u64>,
+    },
+    /// The cell does not match the alert's.
+    #[error("look {look} photographed cell {expected}, the command names cell {got}")]
+    WrongCell {
+        /// The look.
+        look: u64,
+        /// Its cell.
+        expected: CellId,
+        /// The cell named.
+        got: CellId,
+    },
+    /// The new prior cannot be built.
+    #[error("new prior refused: {0}")]
+    BadPrior(String),
+}
+
+/// How an open alert stands.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AlertStatus {
+    /// The drone holds over the cell for the ground's word.
+    Open,
+    /// No word came in time; the search went on.
+    Deferred,
+}
+
+/// What the map holds from one look, so that a new prior can be combined with the evidence.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Evidence {
+    Nothing,
+    Unverified,
+    RuledOut,
+}
+
+/// One entry of a mission's history, in the order applied.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LookRecord {
+    /// The photo of look `sequence` at `cell` was classified: `detected` or not.
+    Look {
+        /// Look number, from 1.
+        sequence: u64,
+        /// The cell photographed.
+        cell: CellId,
+        /// Whether the detector reported the target.
+        detected: bool,
+    },
+    /// The ground's answer to the positive detection of look `sequence`.
+    Verdict {
+        /// The look the verdict is about.
+        sequence: u64,
+        /// The answer.
+        verdict: Verdict,
+        /// The ground command that carried it (none from the simulated ground team).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        command: Option<u64>,
+    },
+    /// No verdict on the open check of look `sequence` came in time: the search goes on with
+    /// the detection as unverified evidence, and the alert stays open.
+    Deferred {
+        /// The look.
+        sequence: u64,
+    },
+    /// The ground stopped the search.
+    Stop {
+        /// The command.
+        command: u64,
+        /// Fly back to the start.
+        home: bool,
+    },
+    /// The ground replaced the prior.
+    NewPrior {
+        /// The command.
+        command: u64,
+        /// The new prior.
+        prior: PriorUpdate,
+    },
+}
+
+impl LookRecord {
+    /// The ground command the record carries out, if any.
+    pub fn command(&self) -> Option<u64> {
+        match *self {
+            LookRecord::Verdict { command, .. } => command,
+            LookRecord::Stop { command, .. } | LookRecord::NewPrior { command, .. } => {
+                Some(command)
+            }
+            LookRecord::Look { .. } | LookRecord::Deferred { .. } => None,
+        }
+    }
+}
+
+/// A look the mission wants: fly from `from` to `cell` and photograph it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PlannedLook {
+    /// Look number, from 1.
+    pub sequence: u64,
+    /// The cell to photograph.
+    pub cell: CellId,
+    /// The cell the drone leaves from.
+    pub from: CellId,
+    /// Photos of `cell` taken before this one.
+    pub visit: u32,
+    /// Mission clock when the drone leaves, seconds.
+    pub depart_time_s: f64,
+}
+
+/// What applying an observation did.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Applied {
+    /// Nothing seen: the map was updated (eq. `updateprob`); the cell's probability went from
+    /// `p_before` to `p_after`.
+    Updated {
+        /// The cell's probability before.
+        p_before: f64,
+        /// The cell's probability after.
+        p_after: f64,
+    },
+    /// A detection: the mission waits for the ground's verdict on this look.
+    AwaitingVerdict,
+    /// The observation was of a look already applied (a resent or replayed message): ignored.
+    Duplicate,
+}
+
+/// Why an observation or verdict was refused; the mission is unchanged.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ObservationError {
+    /// Its sequence is ahead of the look the mission waits for.
+    #[error("observation for look {got}, but the mission waits for look {expected}")]
+    UnknownLook {
+        /// The look the mission waits for.
+        expected: u64,
+        /// The look the observation names.
+        got: u64,
+    },
+    /// It names another cell than the look's.
+    #[error(
+        "observation for look {sequence} names cell {got}, but that look photographs cell {expected}"
+    )]
+    WrongCell {
+        /// The look.
+        sequence: u64,
+        /// The look's cell.
+        expected: CellId,
+        /// The cell named.
+        got: CellId,
+    },
+    /// The cell does not exist.
+    #[error("cell {cell} is outside the grid of {cells} cells")]
+    UnknownCell {
+        /// The cell named.
+        cell: CellId,
+        /// Cells in the grid.
+        cells: usize,
+    },
+    /// A verdict for a look that is not waiting for one.
+    #[error("verdict for look {got}, but {waiting}")]
+    NoSuchCheck {
+        /// The look named.
+        got: u64,
+        /// What the mission waits for instead.
+        waiting: String,
+    },
+    /// The mission has already ended.
+    #[error("the mission has ended ({0:?})")]
+    Ended(MissionEnd),
+    /// A journal record does not follow from the state (a journal of another mission, or a
+    /// planner that is not deterministic).
+    #[error("journal record {record:?} does not follow: {why}")]
+    Diverged {
+        /// The record.
+        record: LookRecord,
+        /// What the mission expected.
+        why: String,
+    },
+}
+
+/// Everything a mission is set up from.
+pub struct MissionSpec {
+    /// The cell grid.
+    pub grid: Grid,
+    /// The prior over cells.
+    pub prior: Prior,
+    /// The planner to fly.
+    pub planner: PlannerKind,
+    /// The detector's error rates the planner's update assumes (from the model card).
+    pub sensor: SensorModel,
+    /// Kinematics, Δ_f, limits and energy model.
+    pub params: MissionParams,
+    /// The cell the drone starts over.
+    pub start: CellId,
+}
+
+/// The mission clock and energy: what each flight, hover and ground check costs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct MissionClock {
+    /// Mission time, seconds.
+    pub time_s: f64,
+    /// Propulsion energy, joules.
+    pub energy_j: f64,
+}
+
+impl MissionClock {
+    /// Time (s) and energy (J) of a flight of `distance_m` at cruise speed and the hover for
+    /// one photo.
+    pub fn look_cost(distance_m: f64, params: &MissionParams) -> (f64, f64) {
+        let kin = params.kinematics;
+        (
+            distance_m / kin.speed_mps + kin.hover_s,
+            params.energy.cruise_j(distance_m) + params.energy.hover_j(kin.hover_s),
+        )
+    }
+
+    /// Charges `time_s` and `energy_j`.
+    pub fn charge(&mut self, time_s: f64, energy_j: f64) {
+        self.time_s += time_s;
+        self.energy_j += energy_j;
+    }
+
+    /// A flight of `distance_m` at cruise speed and the hover for one photo.
+    pub fn fly_and_photograph(&mut self, distance_m: f64, params: &MissionParams) {
+        let (t, e) = Self::look_cost(distance_m, params);
+        self.charge(t, e);
+    }
+
+    /// A ground check of a false alarm: Δ_f of hover.
+    pub fn ground_check(&mut self, params: &MissionParams) {
+        let delay = params.false_alarm_delay_s;
+        self.charge(delay, params.energy.hover_j(delay));
+    }
+
+    /// The limit passed, if any (energy first, as in [`crate::sim::run_mission`]).
+    pub fn limit_passed(&self, params: &MissionParams) -> Option<MissionEnd> {
+        if self.energy_j > params.energy_budget_j {
+            Some(MissionEnd::EnergyBudget)
+        } else if self.time_s > params.time_limit_s {
+            Some(MissionEnd::TimeLimit)
+        } else {
+            None
+        }
+    }
+}
+
+/// A mission in flight, fed one observation at a time.
+pub struct OnlineMission {
+    grid: Grid,
+    kind: PlannerKind,
+    belief: Belief,
+    planner: Box<dyn Planner>,
+    start: CellId,
+    deferred: Vec<PlannedLook>,
+    evidence: Vec<(u64, CellId, Evidence)>,
+    commands: BTreeSet<u64>,
+    found_cell: Option<CellId>,
+    home: bool,
+    params: MissionParams,
+    clock: MissionClock,
+    current: CellId,
+    visits: Vec<u32>,
+    pending: Option<PlannedLook>,
+    awaiting: Option<PlannedLook>,
+    applied: u64,
+    false_alarms: u32,
+    end: Option<MissionEnd>,
+    path: Vec<CellId>,
+    undetected: f64,
+}
+
+impl OnlineMission {
+    /// A mission at its start, over `spec.start`, with the prior as belief; fails when the
+    /// planner cannot be set up on this grid (e.g. a window larger than the grid).
+    pub fn new(spec: MissionSpec) -> Result<OnlineMission, PlannerError> {
+        let belief = spec.planner.belief(&spec.grid, &spec.prior, spec.sensor)?;
+        let planner = spec.planner.build(&spec.grid, &belief, spec.start)?;
+        Ok(OnlineMission {
+            visits: vec![0; spec.grid.len()],
+            grid: spec.grid,
+            kind: spec.planner,
+            belief,
+            planner,
+            start: spec.start,
+            deferred: Vec::new(),
+            evidence: Vec::new(),
+            commands: BTreeSet::new(),
+            found_cell: None,
+            home: false,
+            params: spec.params,
+            clock: MissionClock::default(),
+            current: spec.start,
+            pending: None,
+            awaiting: None,
+            applied: 0,
+            false_alarms: 0,
+            end: None,
+            path: Vec::new(),
+            undetected: 1.0,
+        })
+    }
+
+    /// The look the mission waits for: asks the planner once per look and returns the same
+    /// look until its observation is applied; `None` while a verdict is awaited or once the
+    /// mission has ended.
+    pub fn pending(&mut self) -> Option<PlannedLook> {
+        if self.end.is_some() || self.awaiting.is_some() {
+            return None;
+        }
+        if self.pending.is_none() {
+            let cell = self.planner.next_cell(&SearchState {
+                grid: &self.grid,
+                belief: &self.belief,
+                current: self.current,
+                kinematics: self.params.kinematics,
+            });
+            self.pending = Some(PlannedLook {
+                sequence: self.applied + 1,
+                cell,
+                from: self.current,
+                visit: self.visits[cell],
+                depart_time_s: self.clock.time_s,
+            });
+        }
+        self.pending
+    }
+
+    /// Checks an observation of look `sequence` at `cell` without applying it: `Ok(true)` when
+    /// it is the pending look's, `Ok(false)` for a look already applied (a resent or replayed
+    /// message, to be ignored), an error for anything else. The planner stage journals an
+    /// observation between this check and [`OnlineMission::observe`].
+    pub fn check(&mut self, sequence: u64, cell: CellId) -> Result<bool, ObservationError> {
+        if cell >= self.grid.len() {
+            return Err(ObservationError::UnknownCell {
+                cell,
+                cells: self.grid.len(),
+            });
+        }
+        if sequence <= self.applied {
+            return Ok(false);
+        }
+        if let Some(end) = self.end {
+            return Err(ObservationError::Ended(end));
+        }
+        let look = match self.pending() {
+            Some(look) => look,
+            None => {
+                return Err(ObservationError::UnknownLook {
+                    expected: self.applied,
+                    got: sequence,
+                });
+            }
+        };
+        if sequence != look.sequence {
+            return Err(ObservationError::UnknownLook {
+                expected: look.sequence,
+                got: sequence,
+            });
+        }
+        if cell != look.cell {
+            return Err(ObservationError::WrongCell {
+                sequence,
+                expected: look.cell,
+                got: cell,
+            });
+        }
+        Ok(true)
+    }
+
+    /// Applies the detector's answer for look `sequence` at `cell`. A look already applied is
+    /// a [`Applied::Duplicate`]; anything else that does not match the pending look is refused
+    /// (see [`OnlineMission::check`]) and changes nothing.
+    pub fn observe(
+        &mut self,
+        sequence: u64,
+        cell: CellId,
+        detected: bool,
+    ) -> Result<Applied, ObservationError> {
+        if !self.check(sequence, cell)? {
+            return Ok(Applied::Duplicate);
+        }
+        let Some(look) = self.pending else {
+            return Ok(Applied::Duplicate);
+        };
+        self.pending = None;
+        self.applied = sequence;
+        let distance = self.grid.distance(self.current, cell);
+        self.clock.fly_and_photograph(distance, &self.params);
+        self.current = cell;
+        self.visits[cell] += 1;
+        self.path.push(cell);
+        let p_before = self.belief.p(cell);
+        if detected {
+            self.awaiting = Some(look);
+            return Ok(Applied::AwaitingVerdict);
+        }
+        self.undetected *= 1.0 - (1.0 - self.belief.sensor().e_d) * p_before;
+        self.belief.observe_nothing(cell);
+        self.evidence.push((sequence, cell, Evidence::Nothing));
+        self.end = self.clock.limit_passed(&self.params);
+        Ok(Applied::Updated {
+            p_before,
+            p_after: self.belief.p(cell),
+        })
+    }
+
+    /// Applies the ground's verdict on the positive detection of look `sequence`: the open
+    /// check the drone holds for, or a deferred one (a late verdict). Confirmed ends the
+    /// mission, found at the alert's cell. Rejected rules the cell out; Δ_f is charged when the
+    /// drone held for this check now (a deferred check paid it when it was deferred).
+    pub fn verdict(
+        &mut self,
+        sequence: u64,
+        verdict: Verdict,
+    ) -> Result<Applied, ObservationError> {
+        let held = self.awaiting.filter(|l| l.sequence == sequence);
+        let deferred = self.deferred.iter().position(|l| l.sequence == sequence);
+        let look = match (held, deferred) {
+            (Some(look), _) => look,
+            (None, Some(i)) => self.deferred[i],
+            (None, None) => {
+                if sequence <= self.applied && self.end.is_none() && self.awaiting.is_none() {
+                    return Ok(Applied::Duplicate);
+                }
+                return Err(ObservationError::NoSuchCheck {
+                    got: sequence,
+                    waiting: match (self.end, self.awaiting) {
+                        (Some(end), _) => format!("the mission has ended ({end:?})"),
+                        (None, Some(l)) => {
+                            format!("the open ground check is for look {}", l.sequence)
+                        }
+                        (None, None) => "no ground check is open".into(),
+                    },
+                });
+            }
+        };
+        if let Some(end) = self.end {
+            return Err(ObservationError::Ended(end));
+        }
+        if held.is_some() {
+            self.awaiting = None;
+        } else if let Some(i) = deferred {
+            self.deferred.remove(i);
+        }
+        let cell = look.cell;
+        let p_before = self.belief.p(cell);
+        match verdict {
+            Verdict::Confirmed => {
+                self.end = Some(MissionEnd::Found);
+                self.found_cell = Some(cell);
+                Ok(Applied::Updated {
+                    p_before,
+                    p_after: p_before,
+                })
+            }
+            Verdict::Rejected => {
+                self.false_alarms += 1;
+                if held.is_some() {
+                    self.clock.ground_check(&self.params);
+                    self.undetected *= 1.0 - p_before;
+                    self.evidence.push((sequence, cell, Evidence::RuledOut));
+                } else if let Some(e) = self.evidence.iter_mut().find(|e| e.0 == sequence) {
+                    e.2 = Evidence::RuledOut;
+                }
+                // A look already asked for stays as planned: the planner is asked once per look.
+                self.belief.reject_false_alarm(cell);
+                self.end = self.clock.limit_passed(&self.params);
+                Ok(Applied::Updated {
+                    p_before,
+                    p_after: self.belief.p(cell),
+                })
+            }
+        }
+    }
+
+    /// Gives up holding for the open check of look `sequence`: Δ_f of hover is charged, the
+    /// detection enters the map as unverified evidence ([`Belief::observe_detection`]), the
+    /// alert stays open for a late verdict, and the search goes on.
+    pub fn defer(&mut self, sequence: u64) -> Result<Applied, ObservationError> {
+        let Some(look) = self.awaiting.filter(|l| l.sequence == sequence) else {
+            return Err(ObservationError::NoSuchCheck {
+                got: sequence,
+                waiting: "no ground check is open for that look".into(),
+            });
+        };
+        self.awaiting = None;
+        self.deferred.push(look);
+        self.clock.ground_check(&self.params);
+        let p_before = self.belief.p(look.cell);
+        self.belief.observe_detection(look.cell);
+        self.evidence
+            .push((sequence, look.cell, Evidence::Unverified));
+        self.end = self.clock.limit_passed(&self.params);
+        Ok(Applied::Updated {
+            p_before,
+            p_after: self.belief.p(look.cell),
+        })
+    }
+
+    /// Checks a ground command against the mission: `Ok(Some(record))` is the journal record
+    /// that carries it out, `Ok(None)` a command already applied (a resent one), an error a
+    /// refusal with the reason. Nothing changes until the record is applied with
+    /// [`OnlineMission::replay`].
+    pub fn command_record(
+        &self,
+        id: u64,
+        command: &GroundCommand,
+    ) -> Result<Option<LookRecord>, CommandRefused> {
+        if id == 0 {
+            return Err(CommandRefused::NoId);
+        }
+        if self.commands.contains(&id) {
+            return Ok(None);
+        }
+        if let Some(end) = self.end {
+            return Err(CommandRefused::Ended(end));
+        }
+        Ok(Some(match *command {
+            GroundCommand::Verdict {
+                look,
+                cell,
+                verdict,
+            } => {
+                let Some((alert, _)) = self
+                    .open_alerts()
+                    .into_iter()
+                    .find(|a| a.0.sequence == look)
+                else {
+                    return Err(CommandRefused::NoOpenAlert {
+                        look,
+                        open: self.open_alerts().iter().map(|a| a.0.sequence).collect(),
+                    });
+                };
+                if alert.cell != cell {
+                    return Err(CommandRefused::WrongCell {
+                        look,
+                        expected: alert.cell,
+                        got: cell,
+                    });
+                }
+                LookRecord::Verdict {
+                    sequence: look,
+                    verdict,
+                    command: Some(id),
+                }
+            }
+            GroundCommand::Stop { home } => LookRecord::Stop { command: id, home },
+            GroundCommand::NewPrior(prior) => {
+                prior
+                    .prior(&self.grid)
+                    .map_err(|e| CommandRefused::BadPrior(e.to_string()))?;
+                LookRecord::NewPrior { command: id, prior }
+            }
+        }))
+    }
+
+    /// Replaces the prior and combines it with every look's evidence so far (each look's
+    /// factor of eq. `updateprob`, ruled-out cells at zero), then sets the planner up anew on
+    /// the new map from where the drone is. A look already asked for is planned again.
+    fn new_prior(&mut self, update: &PriorUpdate) -> Result<(), String> {
+        let prior = update.prior(&self.grid).map_err(|e| e.to_string())?;
+        let mut belief = self
+            .kind
+            .belief(&self.grid, &prior, self.belief.sensor())
+            .map_err(|e| e.to_string())?;
+        for &(_, cell, evidence) in &self.evidence {
+            match evidence {
+                Evidence::Nothing => belief.observe_nothing(cell),
+                Evidence::Unverified => belief.observe_detection(cell),
+                Evidence::RuledOut => belief.reject_false_alarm(cell),
+            };
+        }
+        self.planner = self
+            .kind
+            .build(&self.grid, &belief, self.current)
+            .map_err(|e| e.to_string())?;
+        self.belief = belief;
+        self.pending = None;
+        Ok(())
+    }
+
+    /// Applies one journal record, checking that it follows from the state.
+    pub fn replay(&mut self, record: &LookRecord) -> Result<(), ObservationError> {
+        let diverged = |why: String| ObservationError::Diverged {
+            record: *record,
+            why,
+        };
+        match *record {
+            LookRecord::Look {
+                sequence,
+                cell,
+                detected,
+            } => match self.pending() {
+                Some(look) if look.sequence == sequence && look.cell == cell => {
+                    self.observe(sequence, cell, detected).map(drop)
+                }
+                Some(look) => Err(diverged(format!(
+                    "the planner chose look {} at cell {}",
+                    look.sequence, look.cell
+                ))),
+                None => Err(diverged("no look is pending".into())),
+            },
+            LookRecord::Verdict {
+                sequence, verdict, ..
+            } => {
+                if !self.open_alerts().iter().any(|a| a.0.sequence == sequence) {
+                    return Err(diverged("no ground check is open for that look".into()));
+                }
+                self.verdict(sequence, verdict).map(drop)?;
+                self.commands.extend(record.command());
+                Ok(())
+            }
+            LookRecord::Deferred { sequence } => match self.awaiting {
+                Some(look) if look.sequence == sequence => self.defer(sequence).map(drop),
+                _ => Err(diverged("no ground check is open for that look".into())),
+            },
+            LookRecord::Stop { command, home } => {
+                if let Some(end) = self.end {
+                    return Err(diverged(format!("the mission has ended ({end:?})")));
+                }
+                self.end = Some(MissionEnd::Aborted);
+                self.home = home;
+                self.commands.insert(command);
+                Ok(())
+            }
+            LookRecord::NewPrior { command, prior } => {
+                if let Some(end) = self.end {
+                    return Err(diverged(format!("the mission has ended ({end:?})")));
+                }
+                self.new_prior(&prior).map_err(diverged)?;
+                self.commands.insert(command);
+                Ok(())
+            }
+        }
+    }
+
+    /// Alerts the ground has not answered, oldest first: deferred ones, then the open check.
+    pub fn open_alerts(&self) -> Vec<(PlannedLook, AlertStatus)> {
+        self.deferred
+            .iter()
+            .map(|l| (*l, AlertStatus::Deferred))
+            .chain(self.awaiting.map(|l| (l, AlertStatus::Open)))
+            .collect()
+    }
+
+    /// Where the target was found, once found.
+    pub fn found_cell(&self) -> Option<CellId> {
+        self.found_cell
+    }
+
+    /// Whether the ground sent the drone home (the mission ended by a return-home command).
+    pub fn returns_home(&self) -> bool {
+        self.home
+    }
+
+    /// The cell the mission started over (home).
+    pub fn start(&self) -> CellId {
+        self.start
+    }
+
+    /// How the mission ended, or `None` while it runs.
+    pub fn end(&self) -> Option<MissionEnd> {
+        self.end
+    }
+
+    /// The look whose positive detection waits for a verdict.
+    pub fn awaiting_verdict(&self) -> Option<PlannedLook> {
+        self.awaiting
+    }
+
+    /// Time and energy so far.
+    pub fn clock(&self) -> MissionClock {
+        self.clock
+    }
+
+    /// The mission's limits, kinematics and energy model.
+    pub fn params(&self) -> &MissionParams {
+        &self.params
+    }
+
+    /// Looks applied so far.
+    pub fn looks(&self) -> u64 {
+        self.applied
+    }
+
+    /// False alarms rejected so far.
+    pub fn false_alarms(&self) -> u32 {
+        self.false_alarms
+    }
+
+    /// The cell the drone is over.
+    pub fn current(&self) -> CellId {
+        self.current
+    }
+
+    /// Every cell photographed, in order.
+    pub fn path(&self) -> &[CellId] {
+        &self.path
+    }
+
+    /// The grid.
+    pub fn grid(&self) -> &Grid {
+        &self.grid
+    }
+
+    /// The current belief.
+    pub fn belief(&self) -> &Belief {
+        &self.belief
+    }
+
+    /// Probability that the search would have detected the target by now under the planner's
+    /// sensor model: `1 − Π (1 − (1−e_d)·p_k)` over the looks, with a ruled-out cell's whole
+    /// probability for a rejected false alarm.
+    pub fn searched(&self) -> f64 {
+        1.0 - self.undetected
+    }
+
+    /// The planner's name.
+    pub fn planner_name(&self) -> &str {
+        self.planner.name()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::energy::{FlightEnergy, PowerModel};
+    use crate::planners::Kinematics;
+    use mission::result::MissionEnd;
+
+    fn spec(kind: PlannerKind) -> MissionSpec {
+        let grid = Grid::new(6, 5, 30.0, 20.0);
+        let weights = (0..grid.len()).map(|i| 1.0 + (i % 7) as f64).collect();
+        let prior = Prior::from_weights(&grid, weights, "test").expect("prior");
+        let kinematics = Kinematics {
+            speed_mps: 10.0,
+            hover_s: 2.0,
+        };
+        MissionSpec {
+            grid,
+            prior,
+            planner: kind,
+            sensor: SensorModel::new(0.2, 0.05).expect("sensor"),
+            params: MissionParams {
+                kinematics,
+                false_alarm_delay_s: 30.0,
+                time_limit_s: 1e6,
+                energy_budget_j: 1e9,
+                energy: FlightEnergy::new(&PowerModel::zeng_table1(), kinematics.speed_mps),
+            },
+            start: 0,
+        }
+    }
+
+    #[test]
+    fn pending_asks_the_planner_once_per_look() {
+        let mut m = OnlineMission::new(spec(PlannerKind::Windowing { w: 2 })).expect("set up");
+        let a = m.pending().expect("look");
+        assert_eq!(m.pending(), Some(a), "asking again gives the same look");
+        assert_eq!(a.sequence, 1);
+        m.observe(1, a.cell, false).expect("applied");
+        let b = m.pending().expect("next look");
+        assert_eq!(b.sequence, 2);
+        assert_eq!(b.from, a.cell);
+        assert_eq!(
+            m.observe(1, a.cell, false),
+            Ok(Applied::Duplicate),
+            "a resent observation counts once"
+        );
+        assert_eq!(m.looks(), 1);
+    }
+
+    #[test]
+    fn refuses_observations_that_do_not_match_and_changes_nothing() {
+        let mut m = OnlineMission::new(spec(PlannerKind::gain_rate())).expect("set up");
+        let a = m.pending().expect("look");
+        let other = (a.cell + 1) % m.grid().len();
+        assert!(matches!(
+            m.observe(1, other, false),
+            Err(ObservationError::WrongCell { .. })
+        ));
+        assert!(matches!(
+            m.observe(5, a.cell, false),
+            Err(ObservationError::UnknownLook {
+                expected: 1,
+                got: 5
+            })
+        ));
+        assert!(matches!(
+            m.observe(1, 999, false),
+            Err(ObservationError::UnknownCell { .. })
+        ));
+        assert_eq!(m.looks(), 0);
+        assert_eq!(m.pending(), Some(a));
+    }
+
+    #[test]
+    fn ground_checks_charge_delta_f_or_end_the_mission() {
+        let mut m = OnlineMission::new(spec(PlannerKind::gain_rate())).expect("set up");
+        let a = m.pending().expect("look");
+        assert_eq!(m.observe(1, a.cell, true), Ok(Applied::AwaitingVerdict));
+        assert_eq!(m.pending(), None, "no new look while the ground checks");
+        let before = m.clock().time_s;
+        m.verdict(1, Verdict::Rejected).expect("rejected");
+        assert_eq!(m.clock().time_s, before + 30.0);
+        assert_eq!(m.belief().p(a.cell), 0.0, "a rejected cell is ruled out");
+        assert_eq!(m.false_alarms(), 1);
+        let b = m.pending().expect("search goes on");
+        m.observe(2, b.cell, true).expect("detected");
+        let at_look = m.clock().time_s;
+        m.verdict(2, Verdict::Confirmed).expect("confirmed");
+        assert_eq!(m.end(), Some(MissionEnd::Found));
+        assert_eq!(m.clock().time_s, at_look, "time to find stops at the look");
+        assert!(m.verdict(2, Verdict::Confirmed).is_err());
+    }
+
+    #[test]
+    fn replaying_the_records_rebuilds_the_same_state() {
+        let mut live = OnlineMission::new(spec(PlannerKind::gain_rate())).expect("set up");
+        let mut records = Vec::new();
+        for k in 0..25u64 {
+            let look = live.pending().expect("look");
+            let detected = k % 6 == 5;
+            live.observe(look.sequence, look.cell, detected)
+                .expect("applied");
+            records.push(LookRecord::Look {
+                sequence: look.sequence,
+                cell: look.cell,
+                detected,
+            });
+            if detected {
+                live.verdict(look.sequence, Verdict::Rejected)
+                    .expect("verdict");
+                records.push(LookRecord::Verdict {
+                    sequence: look.sequence,
+                    verdict: Verdict::Rejected,
+                    command: None,
+                });
+            }
+        }
+        let mut rebuilt = OnlineMission::new(spec(PlannerKind::gain_rate())).expect("set up");
+        for r in &records {
+            rebuilt.replay(r).expect("replays");
+        }
+        assert_eq!(rebuilt.path(), live.path());
+        assert_eq!(rebuilt.clock(), live.clock());
+        assert_eq!(
+            rebuilt.belief().probabilities(),
+            live.belief().probabilities()
+        );
+        assert_eq!(rebuilt.pending(), live.pending());
+    }
+
+    #[test]
+    fn replay_refuses_a_record_that_does_not_follow() {
+        let mut m = OnlineMission::new(spec(PlannerKind::Zigzag)).expect("set up");
+        let a = m.pending().expect("look");
+        let wrong = LookRecord::Look {
+            sequence: 1,
+            cell: (a.cell + 1) % m.grid().len(),
+            detected: false,
+        };
+        assert!(matches!(
+            m.replay(&wrong),
+            Err(ObservationError::Diverged { .. })
+        ));
+        let verdict = LookRecord::Verdict {
+            sequence: 1,
+            verdict: Verdict::Rejected,
+            command: None,
+        };
+        assert!(matches!(
+            m.replay(&verdict),
+            Err(ObservationError::Diverged { .. })
+        ));
+    }
+
+    #[test]
+    fn a_deferred_alert_searches_on_and_takes_a_late_verdict() {
+        let mut m = OnlineMission::new(spec(PlannerKind::gain_rate())).expect("set up");
+        let a = m.pending().expect("look");
+        m.observe(1, a.cell, true).expect("detected");
+        let p_seen = m.belief().p(a.cell);
+        let before = m.clock().time_s;
+        m.replay(&LookRecord::Deferred { sequence: 1 })
+            .expect("deferred");
+        assert_eq!(m.clock().time_s, before + 30.0, "the hold costs Δ_f");
+        assert!(
+            m.belief().p(a.cell) > p_seen,
+            "an unverified detection raises the cell"
+        );
+        assert_eq!(m.open_alerts(), vec![(a, AlertStatus::Deferred)]);
+        let b = m.pending().expect("the search goes on");
+        m.observe(2, b.cell, false).expect("applied");
+        let late_reject = m
+            .command_record(
+                11,
+                &GroundCommand::Verdict {
+                    look: 1,
+                    cell: a.cell,
+                    verdict: Verdict::Rejected,
+                },
+            )
+            .expect("accepted")
+            .expect("a record");
+        let t = m.clock().time_s;
+        m.replay(&late_reject).expect("applied");
+        assert_eq!(m.belief().p(a.cell), 0.0);
+        assert_eq!(m.clock().time_s, t, "Δ_f was paid when deferred");
+        assert_eq!(m.false_alarms(), 1);
+        assert!(m.open_alerts().is_empty());
+        assert_eq!(
+            m.command_record(
+                11,
+                &GroundCommand::Verdict {
+                    look: 1,
+                    cell: a.cell,
+                    verdict: Verdict::Rejected
+                }
+            ),
+            Ok(None),
+            "a resent command is recognised by its id"
+        );
+        // A second detection, deferred, then confirmed late: found at its cell, not where
+        // the drone is now.
+        let c = m.pending().expect("look");
+        m.observe(3, c.cell, true).expect("detected");
+        m.defer(3).expect("deferred");
+        let d = m.pending().expect("look");
+        m.observe(4, d.cell, false).expect("applied");
+        let confirm = m
+            .command_record(
+                12,
+                &GroundCommand::Verdict {
+                    look: 3,
+                    cell: c.cell,
+                    verdict: Verdict::Confirmed,
+                },
+            )
+            .expect("accepted")
+            .expect("a record");
+        m.replay(&confirm).expect("applied");
+        assert_eq!(m.end(), Some(MissionEnd::Found));
+        assert_eq!(m.found_cell(), Some(c.cell));
+    }
+
+    #[test]
+    fn commands_that_do_not_fit_are_refused_with_the_reason() {
+        let mut m = OnlineMission::new(spec(PlannerKind::gain_rate())).expect("set up");
+        let a = m.pending().expect("look");
+        let verdict = |look, cell| GroundCommand::Verdict {
+            look,
+            cell,
+            verdict: Verdict::Confirmed,
+        };
+        assert_eq!(
+            m.command_record(0, &verdict(1, a.cell)),
+            Err(CommandRefused::NoId)
+        );
+        assert!(matches!(
+            m.command_record(5, &verdict(1, a.cell)),
+            Err(CommandRefused::NoOpenAlert { look: 1, .. })
+        ));
+        m.observe(1, a.cell, true).expect("detected");
+        let other = (a.cell + 1) % m.grid().len();
+        assert!(matches!(
+            m.command_record(5, &verdict(1, other)),
+            Err(CommandRefused::WrongCell { .. })
+        ));
+        let outside = PriorUpdate {
+            x_m: -10.0,
+            y_m: 5.0,
+            sigma_m: 20.0,
+            uniform_weight: 0.0,
+        };
+        assert!(matches!(
+            m.command_record(6, &GroundCommand::NewPrior(outside)),
+            Err(CommandRefused::BadPrior(_))
+        ));
+        let flat = PriorUpdate {
+            x_m: 10.0,
+            y_m: 5.0,
+            sigma_m: 0.0,
+            uniform_weight: 0.0,
+        };
+        assert!(matches!(
+            m.command_record(6, &GroundCommand::NewPrior(flat)),
+            Err(CommandRefused::BadPrior(_))
+        ));
+        let stop = m
+            .command_record(7, &GroundCommand::Stop { home: true })
+            .expect("accepted")
+            .expect("record");
+        m.replay(&stop).expect("applied");
+        assert_eq!(m.end(), Some(MissionEnd::Aborted));
+        assert!(m.returns_home());
+        assert_eq!(
+            m.command_record(8, &verdict(1, a.cell)),
+            Err(CommandRefused::Ended(MissionEnd::Aborted))
+        );
+    }
+
+    #[test]
+    fn a_new_prior_keeps_the_evidence_of_the_looks_so_far() {
+        let mut m = OnlineMission::new(spec(PlannerKind::gain_rate())).expect("set up");
+        let mut seen = Vec::new();
+        for k in 1..=4u64 {
+            let look = m.pending().expect("look");
+            m.observe(k, look.cell, false).expect("applied");
+            seen.push(look.cell);
+        }
+        let update = PriorUpdate {
+            x_m: 150.0,
+            y_m: 80.0,
+            sigma_m: 40.0,
+            uniform_weight: 0.2,
+        };
+        let record = m
+            .command_record(9, &GroundCommand::NewPrior(update))
+            .expect("accepted")
+            .expect("record");
+        m.replay(&record).expect("applied");
+        // The expected map: the new prior times e_d/(1−e_f) once per look at a cell.
+        let prior = update.prior(m.grid()).expect("prior");
+        let ratio = m.belief().sensor().miss_ratio();
+        let mut w: Vec<f64> = prior.probabilities().to_vec();
+        for &c in &seen {
+            w[c] *= ratio;
+        }
+        let total: f64 = w.iter().sum();
+        for (cell, wc) in w.iter().enumerate() {
+            assert!(
+                (m.belief().p(cell) - wc / total).abs() < 1e-12,
+                "cell {cell}"
+            );
+        }
+        let next = m.pending().expect("planned anew");
+        assert_eq!(next.sequence, 5);
+        assert_eq!(next.from, *seen.last().expect("looks"));
+    }
+}

@@ -1,0 +1,266 @@
+//! The detector's operating point chosen by the search: the study flown at every threshold of a
+//! model card's validation ROC, and the threshold with the shortest mean time to find.
+//!
+//! A lower threshold misses fewer targets (smaller e_d, fewer repeated looks) but raises more
+//! false alarms (larger e_f, each costing Δ_f of ground check); where the balance lies depends
+//! on Δ_f and the map, so it is measured, not assumed.
+
+use detector::card::RocPoint;
+use planner::belief::SensorModel;
+use planner::planners::PlannerKind;
+use serde::Serialize;
+use serde_json::{Value, json};
+use study::scenario::{self, PlannerSummary, Scenario, StudyError};
+
+/// The study's figures at one threshold of the ROC.
+#[derive(Debug, Clone, Serialize)]
+pub struct CurvePoint {
+    /// The threshold on the calibrated target probability.
+    pub threshold: f64,
+    /// Validation missed-detection rate at this threshold.
+    pub e_d: f64,
+    /// Validation false-alarm rate at this threshold.
+    pub e_f: f64,
+    /// The planner's figures over the study's missions; `None` when the rates cannot be flown.
+    pub summary: Option<PlannerSummary>,
+    /// Why the rates cannot be flown (a sensor that carries no evidence, e.g. e_d = 1).
+    pub refused: Option<String>,
+}
+
+impl CurvePoint {
+    /// The criterion: mean time over all missions, an unfinished one counted at the limit.
+    pub fn censored_mean_time_s(&self) -> Option<f64> {
+        self.summary.as_ref().map(|s| s.censored_mean_time_s)
+    }
+}
+
+/// Flies `missions` missions of `base` with `planner` at every point of `roc` (the same seed,
+/// so the same targets and priors at every point: the comparison is paired). Both the true
+/// sensor and the planner's belief take the point's rates. `on_mission` ticks once per mission,
+/// `on_point` once per finished threshold (a long sweep shows its rows as they come).
+pub fn sweep(
+    base: &Scenario,
+    roc: &[RocPoint],
+    planner: &PlannerKind,
+    missions: usize,
+    seed: u64,
+    on_mission: &(dyn Fn() + Sync),
+    on_point: &mut dyn FnMut(&CurvePoint),
+) -> Result<Vec<CurvePoint>, StudyError> {
+    let mut points = Vec::with_capacity(roc.len());
+    for p in roc {
+        let mut scenario = base.clone();
+        let sensor = SensorModel {
+            e_d: p.e_d,
+            e_f: p.e_f,
+        };
+        scenario.sensor = sensor;
+        scenario.planner_sensor = sensor;
+        let mut point = CurvePoint {
+            threshold: p.threshold,
+            e_d: p.e_d,
+            e_f: p.e_f,
+            summary: None,
+            refused: None,
+        };
+        match scenario.validate() {
+            Err(e) => point.refused = Some(e.to_string()),
+            Ok(()) => {
+                let run = scenario::run_scenario(
+                    &scenario,
+                    std::slice::from_ref(planner),
+                    missions,
+                    seed,
+                    on_mission,
+                )?;
+                point.summary = Some(PlannerSummary::from_outcomes(
+                    &run.outcomes[0],
+                    scenario.time_limit_s,
+                ));
+            }
+        }
+        on_point(&point);
+        points.push(point);
+    }
+    Ok(points)
+}
+
+/// The point with the shortest censored mean time to find (the lower threshold on a tie).
+pub fn best(points: &[CurvePoint]) -> Option<&CurvePoint> {
+    points
+        .iter()
+        .filter_map(|p| p.censored_mean_time_s().map(|t| (p, t)))
+        .fold(None, |acc: Option<(&CurvePoint, f64)>, (p, t)| match acc {
+            Some((_, best)) if best <= t => acc,
+            _ => Some((p, t)),
+        })
+        .map(|(p, _)| p)
+}
+
+/// Where and how the operating point was chosen, written into the card beside it.
+#[derive(Debug, Clone, Serialize)]
+pub struct Provenance {
+    /// The study's scenario name.
+    pub scenario: String,
+    /// Δ_f the study charged per false alarm, seconds.
+    pub false_alarm_delay_s: f64,
+    /// The planner flown.
+    pub planner: String,
+    /// Missions per threshold.
+    pub missions: usize,
+    /// The study's seed.
+    pub seed: u64,
+}
+
+/// Writes the chosen point into a card's JSON (keeping every other field as it was):
+/// `planner.threshold`, `planner.e_d`, `planner.e_f` — what the detector and the on-vehicle
+/// planner read — and `planner.operating_point` with the provenance and the whole curve.
+pub fn write_into_card(
+    card: &mut Value,
+    chosen: &CurvePoint,
+    curve: &[CurvePoint],
+    provenance: &Provenance,
+) -> Result<(), String> {
+    let planner = card
+        .get_mut("planner")
+        .and_then(Value::as_object_mut)
+        .ok_or("the card has no `planner` object")?;
+    planner.insert("threshold".into(), json!(chosen.threshold));
+    planner.insert("e_d".into(), json!(chosen.e_d));
+    planner.insert("e_f".into(), json!(chosen.e_f));
+    planner.insert(
+        "operating_point".into(),
+        json!({
+            "chosen_by": "shortest censored mean time to find in `planner operating-point`",
+            "study": provenance,
+            "censored_mean_time_s": chosen.censored_mean_time_s(),
+            "curve": curve.iter().map(|p| json!({
+                "threshold": p.threshold,
+                "e_d": p.e_d,
+                "e_f": p.e_f,
+                "censored_mean_time_s": p.censored_mean_time_s(),
+                "mean_time_s": p.summary.as_ref().map(|s| s.mean_time_s),
+                "found_rate": p.summary.as_ref().map(|s| s.found_rate),
+                "mean_false_alarms": p.summary.as_ref().map(|s| s.mean_false_alarms),
+                "refused": p.refused,
+            })).collect::<Vec<_>>(),
+        }),
+    );
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn roc() -> Vec<RocPoint> {
+        vec![
+            // Misses nearly everything: many repeated looks.
+            RocPoint {
+                threshold: 0.9,
+                e_d: 0.9,
+                e_f: 0.0,
+            },
+            // Balanced.
+            RocPoint {
+                threshold: 0.5,
+                e_d: 0.1,
+                e_f: 0.01,
+            },
+            // Alarms on most empty views: a ground check nearly every photo.
+            RocPoint {
+                threshold: 0.1,
+                e_d: 0.0,
+                e_f: 0.6,
+            },
+            // Carries no evidence: refused, not flown.
+            RocPoint {
+                threshold: 0.99,
+                e_d: 1.0,
+                e_f: 0.0,
+            },
+        ]
+    }
+
+    #[test]
+    fn the_balanced_point_wins_and_a_useless_sensor_is_refused() {
+        let base = Scenario::by_name("paper-gmm").expect("scenario");
+        let mut seen = 0;
+        let curve = sweep(
+            &base,
+            &roc(),
+            &PlannerKind::gain_rate(),
+            12,
+            3,
+            &|| {},
+            &mut |_| seen += 1,
+        )
+        .expect("study");
+        assert_eq!(seen, 4);
+        assert_eq!(curve.len(), 4);
+        assert!(curve[3].summary.is_none());
+        assert!(curve[3].refused.as_deref().unwrap_or("").contains("e_d"));
+        let best = best(&curve).expect("a flyable point");
+        assert_eq!(best.threshold, 0.5, "{curve:#?}");
+        let t = |i: usize| curve[i].censored_mean_time_s().expect("flown");
+        assert!(t(1) < t(0) && t(1) < t(2), "{curve:#?}");
+    }
+
+    #[test]
+    fn ties_go_to_the_first_point_and_nothing_flown_gives_none() {
+        let point = |threshold, t: Option<f64>| CurvePoint {
+            threshold,
+            e_d: 0.1,
+            e_f: 0.1,
+            summary: t.map(|t| PlannerSummary {
+                censored_mean_time_s: t,
+                ..PlannerSummary::from_outcomes(&[], 1.0)
+            }),
+            refused: None,
+        };
+        let curve = [
+            point(0.2, Some(5.0)),
+            point(0.3, Some(5.0)),
+            point(0.4, None),
+        ];
+        assert_eq!(best(&curve).map(|p| p.threshold), Some(0.2));
+        assert!(best(&[point(0.4, None)]).is_none());
+    }
+
+    #[test]
+    fn the_card_gets_the_chosen_rates_and_keeps_the_rest() {
+        let mut card = json!({
+            "name": "m",
+            "planner": {"e_d": 0.3, "e_f": 0.2, "threshold": 0.5, "definition": "kept"},
+            "other": [1, 2],
+        });
+        let curve = sweep(
+            &Scenario::by_name("paper-gmm").expect("scenario"),
+            &roc()[1..2],
+            &PlannerKind::gain_rate(),
+            2,
+            1,
+            &|| {},
+            &mut |_| {},
+        )
+        .expect("study");
+        let provenance = Provenance {
+            scenario: "paper-gmm".into(),
+            false_alarm_delay_s: 60.0,
+            planner: "gain-rate".into(),
+            missions: 2,
+            seed: 1,
+        };
+        write_into_card(&mut card, &curve[0], &curve, &provenance).expect("written");
+        assert_eq!(card["planner"]["e_d"], json!(0.1));
+        assert_eq!(card["planner"]["e_f"], json!(0.01));
+        assert_eq!(card["planner"]["threshold"], json!(0.5));
+        assert_eq!(card["planner"]["definition"], json!("kept"));
+        assert_eq!(card["other"], json!([1, 2]));
+        let op = &card["planner"]["operating_point"];
+        assert_eq!(op["study"]["missions"], json!(2));
+        assert_eq!(op["curve"].as_array().map(Vec::len), Some(1));
+        let mut no_planner = json!({"name": "m"});
+        assert!(write_into_card(&mut no_planner, &curve[0], &curve, &provenance).is_err());
+    }
+}

@@ -1,0 +1,123 @@
+//! The study's simulator (`study::sim::run_mission`) and the vehicle's online mission
+//! (`planner::online::OnlineMission`, what the planner stage flies) are two engines for one
+//! mission. Fed the same world (prior, target, the sensor's common random numbers) and a ground
+//! team that answers from the truth, they must fly the same course to the same end, with the
+//! same time, energy and false alarms, for every planner and many seeds.
+
+use mission::grid::{CellId, Grid, start_cell};
+use planner::online::{MissionEnd, MissionSpec, OnlineMission, Verdict};
+use planner::planners::PlannerKind;
+use study::scenario::{self, MissionDraw, Scenario};
+use study::sim::{MissionOutcome, SimSensor};
+
+/// What one engine flew.
+#[derive(Debug, PartialEq)]
+struct Course {
+    path: Vec<CellId>,
+    end: MissionEnd,
+    looks: u32,
+    false_alarms: u32,
+    time_s: f64,
+    energy_j: f64,
+}
+
+fn simulated(s: &Scenario, grid: &Grid, draw: &MissionDraw, kind: &PlannerKind) -> Course {
+    let mut path = Vec::new();
+    let out: MissionOutcome = scenario::fly(s, grid, draw, kind, Some(&mut path)).expect("fly");
+    Course {
+        path,
+        end: out.end,
+        looks: out.looks,
+        false_alarms: out.false_alarms,
+        time_s: out.time_s,
+        energy_j: out.energy_j,
+    }
+}
+
+/// Flies the same draw through the online mission: the camera and detector are the study's
+/// simulated sensor (the k-th look at a cell gives the same answer), the ground team the truth.
+fn online(s: &Scenario, grid: &Grid, draw: &MissionDraw, kind: &PlannerKind) -> Course {
+    let sensor = SimSensor {
+        truth: s.sensor,
+        seed: draw.sensor_seed,
+    };
+    let mut mission = OnlineMission::new(MissionSpec {
+        grid: grid.clone(),
+        prior: draw.prior.clone(),
+        planner: kind.clone(),
+        sensor: s.planner_sensor,
+        params: s.mission_params(),
+        start: start_cell(grid),
+    })
+    .expect("online mission");
+    let mut visits = vec![0u32; grid.len()];
+    let max_looks = 1_000_000;
+    while mission.end().is_none() && mission.looks() < max_looks {
+        if let Some(look) = mission.awaiting_verdict() {
+            let verdict = if look.cell == draw.target {
+                Verdict::Confirmed
+            } else {
+                Verdict::Rejected
+            };
+            mission.verdict(look.sequence, verdict).expect("verdict");
+            continue;
+        }
+        let look = mission.pending().expect("a pending look");
+        let detected = sensor.detects(look.cell, visits[look.cell], draw.target);
+        visits[look.cell] += 1;
+        mission
+            .observe(look.sequence, look.cell, detected)
+            .expect("observe");
+    }
+    let clock = mission.clock();
+    Course {
+        path: mission.path().to_vec(),
+        end: mission.end().expect("the mission ended"),
+        looks: mission.looks() as u32,
+        false_alarms: mission.false_alarms(),
+        time_s: clock.time_s,
+        energy_j: clock.energy_j,
+    }
+}
+
+fn agree(scenario_name: &str, kind: PlannerKind, missions: u64) {
+    let s = Scenario::by_name(scenario_name).expect("scenario");
+    let grid = s.grid().expect("grid");
+    let raster = s.load_raster(&grid).expect("raster");
+    for index in 0..missions {
+        let draw = scenario::draw_mission(&s, &grid, 3, index, raster.as_ref()).expect("draw");
+        let sim = simulated(&s, &grid, &draw, &kind);
+        let on = online(&s, &grid, &draw, &kind);
+        let what = format!("{scenario_name} {} mission {index}", kind.name());
+        assert_eq!(on.path, sim.path, "{what}: course");
+        assert_eq!(on.end, sim.end, "{what}: end");
+        assert_eq!(on.looks, sim.looks, "{what}: looks");
+        assert_eq!(on.false_alarms, sim.false_alarms, "{what}: false alarms");
+        assert!(
+            (on.time_s - sim.time_s).abs() <= 1e-9 * sim.time_s.max(1.0),
+            "{what}: time {} against {}",
+            on.time_s,
+            sim.time_s
+        );
+        assert!(
+            (on.energy_j - sim.energy_j).abs() <= 1e-9 * sim.energy_j.max(1.0),
+            "{what}: energy {} against {}",
+            on.energy_j,
+            sim.energy_j
+        );
+    }
+}
+
+#[test]
+fn gain_rate_flies_the_same_mission_in_the_simulator_and_online() {
+    agree("paper-gmm", PlannerKind::gain_rate(), 24);
+    agree("paper-gu", PlannerKind::gain_rate(), 12);
+}
+
+#[test]
+fn the_paper_planners_fly_the_same_mission_in_the_simulator_and_online() {
+    agree("paper-gmm", PlannerKind::Windowing { w: 3 }, 12);
+    agree("paper-gmm", PlannerKind::Zigzag, 8);
+    agree("paper-gmm", PlannerKind::Naive, 4);
+    agree("paper-gu", PlannerKind::lin_goodrich(), 4);
+}
