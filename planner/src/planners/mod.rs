@@ -4,7 +4,8 @@
 //! up a mission for it is
 //!
 //! ```
-//! # use planner::{belief::SensorModel, grid::Grid, planners::PlannerKind, prior::Prior};
+//! # use mission::grid::Grid;
+//! # use planner::{belief::SensorModel, planners::PlannerKind, prior::Prior};
 //! # let grid = Grid::new(4, 3, 30.0, 22.0);
 //! # let prior = Prior::uniform(&grid);
 //! let kind = PlannerKind::gain_rate();
