@@ -212,7 +212,7 @@ pub enum GroundCheck {
 }
 
 /// Which planner flies, as the mission file names it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[derive(Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum PlannerChoice {
     /// Our gain-rate planner (beyond the paper).
@@ -225,6 +225,14 @@ pub enum PlannerChoice {
     Naive,
     /// Lin & Goodrich (2014).
     LinGoodrich,
+}
+
+/// Shown as its name in the mission file (`"gain-rate"`), as the string it replaced was: the
+/// planner's mission fingerprint digests this form, so journals of earlier versions resume.
+impl std::fmt::Debug for PlannerChoice {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{:?}", self.name())
+    }
 }
 
 impl PlannerChoice {
@@ -581,77 +589,197 @@ impl MissionFile {
         self.camera.width as usize * self.camera.height as usize * bpp
     }
 
+    /// Checks every section, in file order, and names the first bad key.
     fn validate(&self, path: &Path) -> Result<(), MissionError> {
-        let bad = |key: &str, reason: String| MissionError::Invalid {
-            path: path.to_owned(),
-            key: key.to_owned(),
-            reason,
-        };
-        messages::validate_vehicle_id(&self.vehicle).map_err(|e| bad("vehicle", e.to_string()))?;
-        let positive = |key: &str, v: f64| {
-            if v.is_finite() && v > 0.0 {
-                Ok(())
-            } else {
-                Err(bad(key, format!("must be a positive number, got {v}")))
+        let at = |b: Bad| b.at(path);
+        messages::validate_vehicle_id(&self.vehicle)
+            .map_err(|e| at(Bad::new("vehicle", e.to_string())))?;
+        self.area.check().map_err(at)?;
+        self.prior.check().map_err(at)?;
+        self.world.check(&self.area).map_err(at)?;
+        self.camera.check().map_err(at)?;
+        self.detector.check().map_err(at)?;
+        self.planner.check().map_err(at)?;
+        self.check_stages_present().map_err(at)?;
+        self.check_ground(path)?;
+        self.check_stage_entries().map_err(at)
+    }
+
+    fn check_stages_present(&self) -> Result<(), Bad> {
+        for name in STAGES {
+            if !self.stages.contains_key(name) {
+                return Err(Bad::new(
+                    &format!("stages.{name}"),
+                    "is missing: every stage needs a command",
+                ));
             }
-        };
-        let a = &self.area;
-        positive("area.width_m", a.width_m)?;
-        positive("area.height_m", a.height_m)?;
-        positive("area.altitude_m", a.altitude_m)?;
+        }
+        Ok(())
+    }
+
+    /// Who answers detections, and the telemetry section that carries a remote ground's word.
+    fn check_ground(&self, path: &Path) -> Result<(), MissionError> {
+        let p = &self.planner;
+        if p.ground == GroundCheck::Remote && p.verdict_wait_ms == 0 {
+            return Err(Bad::new(
+                "planner.verdict_wait_ms",
+                "must be positive with a remote ground",
+            )
+            .at(path));
+        }
+        match (&self.telemetry, self.stages.contains_key("telemetry")) {
+            (Some(t), true) => t.check().map_err(|b| b.at(path)),
+            (None, true) => Err(Bad::new(
+                "telemetry",
+                "is missing: `[stages.telemetry]` needs a `[telemetry]` section",
+            )
+            .at(path)),
+            (_, false) if p.ground == GroundCheck::Remote => Err(Bad::new(
+                "planner.ground",
+                "is \"remote\", but no telemetry stage carries the ground's word: add `[stages.telemetry]`",
+            )
+            .at(path)),
+            (_, false) => Ok(()),
+        }
+    }
+
+    fn check_stage_entries(&self) -> Result<(), Bad> {
+        for (name, s) in &self.stages {
+            if !STAGES.contains(&name.as_str()) && !OPTIONAL_STAGES.contains(&name.as_str()) {
+                return Err(Bad::new(
+                    &format!("stages.{name}"),
+                    format!(
+                        "is not a stage; the stages are {STAGES:?} and optionally {OPTIONAL_STAGES:?}"
+                    ),
+                ));
+            }
+            if s.command.trim().is_empty() {
+                return Err(Bad::new(&format!("stages.{name}.command"), "is empty"));
+            }
+            if !(0..=19).contains(&s.nice) {
+                return Err(Bad::new(
+                    &format!("stages.{name}.nice"),
+                    format!("must lie in 0..=19, got {}", s.nice),
+                ));
+            }
+            if s.backoff_max_ms < s.backoff_ms {
+                return Err(Bad::new(
+                    &format!("stages.{name}.backoff_max_ms"),
+                    format!("must be at least backoff_ms ({})", s.backoff_ms),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A bad value: its key and why, before the file is known.
+struct Bad {
+    key: String,
+    reason: String,
+}
+
+impl Bad {
+    fn new(key: &str, reason: impl Into<String>) -> Bad {
+        Bad {
+            key: key.to_owned(),
+            reason: reason.into(),
+        }
+    }
+
+    fn at(self, path: &Path) -> MissionError {
+        MissionError::Invalid {
+            path: path.to_owned(),
+            key: self.key,
+            reason: self.reason,
+        }
+    }
+}
+
+fn positive(key: &str, v: f64) -> Result<(), Bad> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(Bad::new(key, format!("must be a positive number, got {v}")))
+    }
+}
+
+fn folder(key: &str, p: &Option<PathBuf>) -> Result<(), Bad> {
+    match p {
+        Some(p) if p.is_dir() => Ok(()),
+        Some(p) => Err(Bad::new(
+            key,
+            format!("names {} which is not a folder", p.display()),
+        )),
+        None => Err(Bad::new(key, "is required for this camera source")),
+    }
+}
+
+impl AreaConfig {
+    fn check(&self) -> Result<(), Bad> {
+        positive("area.width_m", self.width_m)?;
+        positive("area.height_m", self.height_m)?;
+        positive("area.altitude_m", self.altitude_m)?;
         for (key, v) in [
-            ("area.fov_x_deg", a.fov_x_deg),
-            ("area.fov_y_deg", a.fov_y_deg),
+            ("area.fov_x_deg", self.fov_x_deg),
+            ("area.fov_y_deg", self.fov_y_deg),
         ] {
             if !(v > 0.0 && v < 180.0) {
-                return Err(bad(key, format!("must lie in (0, 180) degrees, got {v}")));
+                return Err(Bad::new(
+                    key,
+                    format!("must lie in (0, 180) degrees, got {v}"),
+                ));
             }
         }
         for (key, v) in [
-            ("area.overlap_x", a.overlap_x),
-            ("area.overlap_y", a.overlap_y),
+            ("area.overlap_x", self.overlap_x),
+            ("area.overlap_y", self.overlap_y),
         ] {
             if !(0.0..1.0).contains(&v) {
-                return Err(bad(key, format!("must lie in [0, 1), got {v}")));
+                return Err(Bad::new(key, format!("must lie in [0, 1), got {v}")));
             }
         }
-        match (a.origin_lat_deg, a.origin_lon_deg) {
-            (None, None) => {}
+        match (self.origin_lat_deg, self.origin_lon_deg) {
+            (None, None) => Ok(()),
             (Some(lat), Some(lon)) => {
                 if !(-90.0..=90.0).contains(&lat) {
-                    return Err(bad(
+                    return Err(Bad::new(
                         "area.origin_lat_deg",
                         format!("must lie in [-90, 90], got {lat}"),
                     ));
                 }
                 if !(-180.0..=180.0).contains(&lon) {
-                    return Err(bad(
+                    return Err(Bad::new(
                         "area.origin_lon_deg",
                         format!("must lie in [-180, 180], got {lon}"),
                     ));
                 }
+                Ok(())
             }
-            _ => {
-                return Err(bad(
-                    "area.origin_lat_deg",
-                    "and `area.origin_lon_deg` must be given together".into(),
-                ));
-            }
+            _ => Err(Bad::new(
+                "area.origin_lat_deg",
+                "and `area.origin_lon_deg` must be given together",
+            )),
         }
-        match &self.prior {
-            PriorConfig::Uniform => {}
+    }
+}
+
+impl PriorConfig {
+    fn check(&self) -> Result<(), Bad> {
+        match self {
+            PriorConfig::Uniform => Ok(()),
             PriorConfig::GaussianMixture {
                 components,
                 uniform_weight,
             } => {
                 if components.is_empty() {
-                    return Err(bad(
+                    return Err(Bad::new(
                         "prior.components",
-                        "must hold at least one component".into(),
+                        "must hold at least one component",
                     ));
                 }
                 if !(0.0..1.0).contains(uniform_weight) {
-                    return Err(bad(
+                    return Err(Bad::new(
                         "prior.uniform_weight",
                         format!("must lie in [0, 1), got {uniform_weight}"),
                     ));
@@ -662,211 +790,161 @@ impl MissionFile {
                     positive(&key("sigma_y_m"), c.sigma_y_m)?;
                     positive(&key("weight"), c.weight)?;
                     if !c.x_m.is_finite() || !c.y_m.is_finite() {
-                        return Err(bad(&key("x_m"), "and y_m must be finite".into()));
+                        return Err(Bad::new(&key("x_m"), "and y_m must be finite"));
                     }
                     if !(c.rho > -1.0 && c.rho < 1.0) {
-                        return Err(bad(
+                        return Err(Bad::new(
                             &key("rho"),
                             format!("must lie in (-1, 1), got {}", c.rho),
                         ));
                     }
                 }
+                Ok(())
             }
-            PriorConfig::Raster { path: p } => {
-                if !p.is_file() {
-                    return Err(bad(
-                        "prior.path",
-                        format!("names {} which is not a file", p.display()),
-                    ));
-                }
-            }
+            PriorConfig::Raster { path: p } if !p.is_file() => Err(Bad::new(
+                "prior.path",
+                format!("names {} which is not a file", p.display()),
+            )),
+            PriorConfig::Raster { .. } => Ok(()),
         }
-        let w = &self.world;
-        if !(w.target_x_m >= 0.0 && w.target_x_m <= a.width_m) {
-            return Err(bad(
+    }
+}
+
+impl WorldConfig {
+    fn check(&self, area: &AreaConfig) -> Result<(), Bad> {
+        if !(self.target_x_m >= 0.0 && self.target_x_m <= area.width_m) {
+            return Err(Bad::new(
                 "world.target_x_m",
                 format!(
                     "must lie in the area, [0, {}] m, got {}",
-                    a.width_m, w.target_x_m
+                    area.width_m, self.target_x_m
                 ),
             ));
         }
-        if !(w.target_y_m >= 0.0 && w.target_y_m <= a.height_m) {
-            return Err(bad(
+        if !(self.target_y_m >= 0.0 && self.target_y_m <= area.height_m) {
+            return Err(Bad::new(
                 "world.target_y_m",
                 format!(
                     "must lie in the area, [0, {}] m, got {}",
-                    a.height_m, w.target_y_m
+                    area.height_m, self.target_y_m
                 ),
             ));
-        }
-        let c = &self.camera;
-        if c.width == 0 || c.width > 3840 {
-            return Err(bad(
-                "camera.width",
-                format!("must lie in 1..=3840 pixels, got {}", c.width),
-            ));
-        }
-        if c.height == 0 || c.height > 2160 {
-            return Err(bad(
-                "camera.height",
-                format!("must lie in 1..=2160 pixels, got {}", c.height),
-            ));
-        }
-        if !(c.time_scale.is_finite() && c.time_scale >= 0.0) {
-            return Err(bad(
-                "camera.time_scale",
-                format!(
-                    "must be 0 (as fast as possible) or a positive multiple of real time, got {}",
-                    c.time_scale
-                ),
-            ));
-        }
-        let dir_key = |key: &str, p: &Option<PathBuf>| match p {
-            Some(p) if p.is_dir() => Ok(()),
-            Some(p) => Err(bad(
-                key,
-                format!("names {} which is not a folder", p.display()),
-            )),
-            None => Err(bad(key, "is required for this camera source".into())),
-        };
-        match c.source {
-            CameraSource::Sim => {
-                dir_key("camera.target_frames", &c.target_frames)?;
-                dir_key("camera.empty_frames", &c.empty_frames)?;
-            }
-            CameraSource::Folder => dir_key("camera.folder", &c.folder)?,
-        }
-        let d = &self.detector;
-        if !d.model.is_file() {
-            return Err(bad(
-                "detector.model",
-                format!("names {} which is not a file", d.model.display()),
-            ));
-        }
-        if !d.model.with_extension("json").is_file() {
-            return Err(bad(
-                "detector.model",
-                format!(
-                    "has no model card {}",
-                    d.model.with_extension("json").display()
-                ),
-            ));
-        }
-        if d.threads == 0 || d.threads > 64 {
-            return Err(bad(
-                "detector.threads",
-                format!("must lie in 1..=64, got {}", d.threads),
-            ));
-        }
-        if !(0.0..=0.9).contains(&d.tile_overlap) {
-            return Err(bad(
-                "detector.tile_overlap",
-                format!("must lie in [0, 0.9], got {}", d.tile_overlap),
-            ));
-        }
-        let p = &self.planner;
-        match (p.kind, p.window) {
-            (PlannerChoice::Windowing, None) => {
-                return Err(bad(
-                    "planner.window",
-                    "is required for the windowing planner".into(),
-                ));
-            }
-            (PlannerChoice::Windowing, Some(0)) => {
-                return Err(bad("planner.window", "must be at least 1".into()));
-            }
-            (PlannerChoice::Windowing, _) | (_, None) => {}
-            (_, Some(_)) => {
-                return Err(bad(
-                    "planner.window",
-                    "applies only to the windowing planner".into(),
-                ));
-            }
-        }
-        positive("planner.speed_mps", p.speed_mps)?;
-        positive("planner.time_limit_s", p.time_limit_s)?;
-        positive("planner.energy_budget_j", p.energy_budget_j)?;
-        for (key, v) in [
-            ("planner.hover_s", p.hover_s),
-            ("planner.false_alarm_delay_s", p.false_alarm_delay_s),
-        ] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(bad(key, format!("must be zero or positive, got {v}")));
-            }
-        }
-        if p.rerequest_ms < 50 {
-            return Err(bad(
-                "planner.rerequest_ms",
-                format!("must be at least 50 ms, got {}", p.rerequest_ms),
-            ));
-        }
-        for name in STAGES {
-            if !self.stages.contains_key(name) {
-                return Err(bad(
-                    &format!("stages.{name}"),
-                    "is missing: every stage needs a command".into(),
-                ));
-            }
-        }
-        if p.ground == GroundCheck::Remote && p.verdict_wait_ms == 0 {
-            return Err(bad(
-                "planner.verdict_wait_ms",
-                "must be positive with a remote ground".into(),
-            ));
-        }
-        match (&self.telemetry, self.stages.contains_key("telemetry")) {
-            (Some(t), true) => self.validate_telemetry(t, path)?,
-            (None, true) => {
-                return Err(bad(
-                    "telemetry",
-                    "is missing: `[stages.telemetry]` needs a `[telemetry]` section".into(),
-                ));
-            }
-            (_, false) if p.ground == GroundCheck::Remote => {
-                return Err(bad(
-                    "planner.ground",
-                    "is \"remote\", but no telemetry stage carries the ground's word: add `[stages.telemetry]`".into(),
-                ));
-            }
-            (_, false) => {}
-        }
-        for (name, s) in &self.stages {
-            if !STAGES.contains(&name.as_str()) && !OPTIONAL_STAGES.contains(&name.as_str()) {
-                return Err(bad(
-                    &format!("stages.{name}"),
-                    format!(
-                        "is not a stage; the stages are {STAGES:?} and optionally {OPTIONAL_STAGES:?}"
-                    ),
-                ));
-            }
-            if s.command.trim().is_empty() {
-                return Err(bad(&format!("stages.{name}.command"), "is empty".into()));
-            }
-            if !(0..=19).contains(&s.nice) {
-                return Err(bad(
-                    &format!("stages.{name}.nice"),
-                    format!("must lie in 0..=19, got {}", s.nice),
-                ));
-            }
-            if s.backoff_max_ms < s.backoff_ms {
-                return Err(bad(
-                    &format!("stages.{name}.backoff_max_ms"),
-                    format!("must be at least backoff_ms ({})", s.backoff_ms),
-                ));
-            }
         }
         Ok(())
     }
 }
 
-impl MissionFile {
-    fn validate_telemetry(&self, t: &TelemetryConfig, path: &Path) -> Result<(), MissionError> {
-        let bad = |key: &str, reason: String| MissionError::Invalid {
-            path: path.to_owned(),
-            key: format!("telemetry.{key}"),
-            reason,
-        };
+impl CameraConfig {
+    fn check(&self) -> Result<(), Bad> {
+        if self.width == 0 || self.width > 3840 {
+            return Err(Bad::new(
+                "camera.width",
+                format!("must lie in 1..=3840 pixels, got {}", self.width),
+            ));
+        }
+        if self.height == 0 || self.height > 2160 {
+            return Err(Bad::new(
+                "camera.height",
+                format!("must lie in 1..=2160 pixels, got {}", self.height),
+            ));
+        }
+        if !(self.time_scale.is_finite() && self.time_scale >= 0.0) {
+            return Err(Bad::new(
+                "camera.time_scale",
+                format!(
+                    "must be 0 (as fast as possible) or a positive multiple of real time, got {}",
+                    self.time_scale
+                ),
+            ));
+        }
+        match self.source {
+            CameraSource::Sim => {
+                folder("camera.target_frames", &self.target_frames)?;
+                folder("camera.empty_frames", &self.empty_frames)
+            }
+            CameraSource::Folder => folder("camera.folder", &self.folder),
+        }
+    }
+}
+
+impl DetectorConfig {
+    fn check(&self) -> Result<(), Bad> {
+        if !self.model.is_file() {
+            return Err(Bad::new(
+                "detector.model",
+                format!("names {} which is not a file", self.model.display()),
+            ));
+        }
+        if !self.model.with_extension("json").is_file() {
+            return Err(Bad::new(
+                "detector.model",
+                format!(
+                    "has no model card {}",
+                    self.model.with_extension("json").display()
+                ),
+            ));
+        }
+        if self.threads == 0 || self.threads > 64 {
+            return Err(Bad::new(
+                "detector.threads",
+                format!("must lie in 1..=64, got {}", self.threads),
+            ));
+        }
+        if !(0.0..=0.9).contains(&self.tile_overlap) {
+            return Err(Bad::new(
+                "detector.tile_overlap",
+                format!("must lie in [0, 0.9], got {}", self.tile_overlap),
+            ));
+        }
+        Ok(())
+    }
+}
+
+impl PlannerConfig {
+    fn check(&self) -> Result<(), Bad> {
+        match (self.kind, self.window) {
+            (PlannerChoice::Windowing, None) => {
+                return Err(Bad::new(
+                    "planner.window",
+                    "is required for the windowing planner",
+                ));
+            }
+            (PlannerChoice::Windowing, Some(0)) => {
+                return Err(Bad::new("planner.window", "must be at least 1"));
+            }
+            (PlannerChoice::Windowing, _) | (_, None) => {}
+            (_, Some(_)) => {
+                return Err(Bad::new(
+                    "planner.window",
+                    "applies only to the windowing planner",
+                ));
+            }
+        }
+        positive("planner.speed_mps", self.speed_mps)?;
+        positive("planner.time_limit_s", self.time_limit_s)?;
+        positive("planner.energy_budget_j", self.energy_budget_j)?;
+        for (key, v) in [
+            ("planner.hover_s", self.hover_s),
+            ("planner.false_alarm_delay_s", self.false_alarm_delay_s),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(Bad::new(key, format!("must be zero or positive, got {v}")));
+            }
+        }
+        if self.rerequest_ms < 50 {
+            return Err(Bad::new(
+                "planner.rerequest_ms",
+                format!("must be at least 50 ms, got {}", self.rerequest_ms),
+            ));
+        }
+        Ok(())
+    }
+}
+
+impl TelemetryConfig {
+    fn check(&self) -> Result<(), Bad> {
+        let t = self;
+        let bad = |key: &str, reason: String| Bad::new(&format!("telemetry.{key}"), reason);
         let key_chunk = |c: &str| {
             !c.is_empty()
                 && c.bytes()

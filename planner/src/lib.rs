@@ -12,6 +12,7 @@
 
 pub mod belief;
 pub mod energy;
+pub mod ground_check;
 pub mod journal;
 pub mod node;
 pub mod online;

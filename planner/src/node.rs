@@ -1,5 +1,6 @@
 //! The planner stage's process code: receives detections over iceoryx2, journals and applies
-//! them to the [`OnlineMission`], answers positive ones with the simulated ground team, and
+//! them to the [`OnlineMission`], holds over positive ones for the ground check
+//! ([`crate::ground_check`]: the simulated team or the ground station), and
 //! publishes the next waypoint, map changes and the mission status; writes the mission result
 //! when the mission ends.
 //!
@@ -9,10 +10,11 @@
 //! waypoint again (the camera re-captures the same deterministic frame), so a camera or detector
 //! that died with the look in hand costs one re-request, never a lost or doubled observation.
 
+use crate::ground_check::{self, Answer, GroundCheck};
 use crate::journal::{Journal, JournalError};
 use crate::online::{
-    AlertStatus, GroundCommand, LookRecord, ObservationError, OnlineMission, PlannedLook,
-    PriorUpdate, Verdict,
+    AlertStatus, GroundCommand, LookRecord, MissionSpec, ObservationError, OnlineMission,
+    PlannedLook, PriorUpdate, Verdict,
 };
 use crate::setup::{SetupError, vehicle_setup};
 use messages::wire::{AlertCode, CommandCode, NO_CELL, ReplyCode, WAYPOINT_MISSION_OVER};
@@ -22,7 +24,7 @@ use messages::{
 };
 use mission::grid::CellId;
 use mission::result::{InFlightRates, LoopTiming, MissionEnd, MissionResult};
-use mission::{GroundCheck, MissionError, MissionFile};
+use mission::{MissionError, MissionFile};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
@@ -408,61 +410,10 @@ fn record_sequence(record: &LookRecord) -> u64 {
 pub fn run(mission_path: &Path) -> Result<StageExit, StageError> {
     let mission_file = MissionFile::load(mission_path)?;
     let setup = vehicle_setup(&mission_file)?;
-    let out = &mission_file.output;
-    let journal_path = out.journal();
-    let (journal, recovered) = Journal::open(&journal_path, &setup.fingerprint)?;
-    if recovered.dropped_tail_bytes > 0 {
-        tracing::warn!(
-            "journal: dropped a torn last line of {} bytes (never acknowledged); its look will be asked for again",
-            recovered.dropped_tail_bytes
-        );
-    }
-    let mut mission = OnlineMission::new(setup.spec).map_err(SetupError::from)?;
-    for record in &recovered.records {
-        mission
-            .replay(record)
-            .map_err(|source| StageError::Replay {
-                path: journal_path.clone(),
-                source,
-            })?;
-    }
-    if !recovered.records.is_empty() {
-        tracing::info!(
-            "resumed from the journal: {} looks applied, at t = {:.0} s",
-            mission.looks(),
-            mission.clock().time_s
-        );
-    }
+    let mut stage = Stage::open(&mission_file, setup.spec, &setup.fingerprint)?;
+    let mut ground = ground_check::for_mission(&mission_file, setup.target);
+    let mut requests = Requests::new(&mission_file);
     let stop = stop_flag()?;
-    let link = Link::open(&mission_file.vehicle, "planner")?;
-    let cells = mission.grid().len();
-    let ports = Ports {
-        waypoints: link.outbox::<Waypoint>()?,
-        map: link.outbox::<MapChange>()?,
-        statuses: link.outbox::<MissionStatus>()?,
-        alerts: link.outbox::<AlertEvent>()?,
-        replies: link.outbox::<CommandReply>()?,
-        snapshots: link.snapshot_outbox(cells * 12)?,
-        detections: link.inbox::<Detection>()?,
-        // Commands wake the planner through the detections' listener (one shared event).
-        commands: link.inbox_unwoken::<Command>()?,
-    };
-    let mut stage = Stage {
-        mission,
-        journal,
-        journal_path,
-        records: recovered.records,
-        ports,
-    };
-    let rerequest = Duration::from_millis(mission_file.planner.rerequest_ms);
-    let verdict_wait = Duration::from_millis(mission_file.planner.verdict_wait_ms);
-    let remote = mission_file.planner.ground == GroundCheck::Remote;
-    let altitude = mission_file.area.altitude_m;
-    let card = (setup.card.e_d, setup.card.e_f);
-    let mut last_sent: Option<(u64, Instant)> = None;
-    let mut held_since: Option<(u64, Instant)> = None;
-    let mut timed: Option<(u64, u64)> = None;
-    let mut samples: Vec<(u64, u64)> = Vec::new();
     // A telemetry stage already running learns the state of a (re)started planner.
     stage.sync()?;
     loop {
@@ -473,114 +424,178 @@ pub fn run(mission_path: &Path) -> Result<StageExit, StageError> {
             stage.command(&c)?;
         }
         if stage.mission.end().is_some() {
-            let mission = &stage.mission;
-            let mut res = result(
-                mission,
-                &mission_file.vehicle,
-                &stage.records,
-                setup.target,
-                card,
-            );
-            res.timing = LoopTiming::from_samples(&samples);
-            write_result(&out.result(), &res)?;
-            stage.ports.statuses.send(status(mission))?;
-            let here = mission.current();
-            let goal = if mission.returns_home() {
-                mission.start()
-            } else {
-                here
-            };
-            let hold = PlannedLook {
-                sequence: mission.looks() + 1,
-                cell: goal,
-                from: here,
-                visit: 0,
-                depart_time_s: mission.clock().time_s,
-            };
-            let mut over = waypoint(mission, &hold, altitude);
-            over.flags = WAYPOINT_MISSION_OVER;
-            stage.ports.waypoints.send(over)?;
+            let timing = LoopTiming::from_samples(&requests.samples);
+            let card = (setup.card.e_d, setup.card.e_f);
+            stage.finish(&mission_file, setup.target, card, timing)?;
             return Ok(StageExit::MissionOver);
         }
         if let Some(look) = stage.mission.awaiting_verdict() {
-            if !remote {
-                // The simulated ground team answers from the simulated world.
-                let verdict = if look.cell == setup.target {
-                    Verdict::Confirmed
-                } else {
-                    Verdict::Rejected
-                };
+            stage.hold(&look, ground.as_mut())?;
+        } else if let Some(look) = stage.mission.pending() {
+            requests.send_if_due(&stage, &look)?;
+            stage.ports.detections.wait(requests.timeout())?;
+            stage.take_detections(&mut requests)?;
+        }
+    }
+}
+
+/// The waypoint requests of the flight: when the pending look's waypoint was sent, and the
+/// loop's timing per look (frame captured → next waypoint sent, and the detector's share).
+struct Requests {
+    rerequest: Duration,
+    altitude_m: f64,
+    last_sent: Option<(u64, Instant)>,
+    timed: Option<(u64, u64)>,
+    samples: Vec<(u64, u64)>,
+}
+
+impl Requests {
+    fn new(mission: &MissionFile) -> Requests {
+        Requests {
+            rerequest: Duration::from_millis(mission.planner.rerequest_ms),
+            altitude_m: mission.area.altitude_m,
+            last_sent: None,
+            timed: None,
+            samples: Vec::new(),
+        }
+    }
+
+    /// Sends `look`'s waypoint the first time, and again once `rerequest` passed without its
+    /// detection (the camera re-captures the same frame).
+    fn send_if_due(&mut self, stage: &Stage, look: &PlannedLook) -> Result<(), StageError> {
+        let resend = matches!(self.last_sent, Some((seq, _)) if seq == look.sequence);
+        let due = match self.last_sent {
+            Some((seq, at)) if seq == look.sequence => at.elapsed() >= self.rerequest,
+            _ => true,
+        };
+        if !due {
+            return Ok(());
+        }
+        if resend {
+            tracing::warn!(
+                "no detection for look {} within {} ms: sending its waypoint again",
+                look.sequence,
+                self.rerequest.as_millis()
+            );
+        }
+        stage
+            .ports
+            .waypoints
+            .send(waypoint(&stage.mission, look, self.altitude_m))?;
+        if let Some((captured, detector_ns)) = self.timed.take() {
+            self.samples
+                .push((wall_ns().saturating_sub(captured), detector_ns));
+        }
+        self.last_sent = Some((look.sequence, Instant::now()));
+        Ok(())
+    }
+
+    /// How long to sleep on the detections' event: until the re-request is due, at most 200 ms.
+    fn timeout(&self) -> Duration {
+        let waited = self
+            .last_sent
+            .map_or(Duration::ZERO, |(_, at)| at.elapsed());
+        self.rerequest
+            .saturating_sub(waited)
+            .min(Duration::from_millis(200))
+            .max(Duration::from_millis(1))
+    }
+}
+
+impl Stage {
+    /// Opens the journal (a torn last line is dropped, the rest replayed), the mission and
+    /// the stage's ports.
+    fn open(
+        mission_file: &MissionFile,
+        spec: MissionSpec,
+        fingerprint: &str,
+    ) -> Result<Stage, StageError> {
+        let journal_path = mission_file.output.journal();
+        let (journal, recovered) = Journal::open(&journal_path, fingerprint)?;
+        if recovered.dropped_tail_bytes > 0 {
+            tracing::warn!(
+                "journal: dropped a torn last line of {} bytes (never acknowledged); its look will be asked for again",
+                recovered.dropped_tail_bytes
+            );
+        }
+        let mut mission = OnlineMission::new(spec).map_err(SetupError::from)?;
+        for record in &recovered.records {
+            mission
+                .replay(record)
+                .map_err(|source| StageError::Replay {
+                    path: journal_path.clone(),
+                    source,
+                })?;
+        }
+        if !recovered.records.is_empty() {
+            tracing::info!(
+                "resumed from the journal: {} looks applied, at t = {:.0} s",
+                mission.looks(),
+                mission.clock().time_s
+            );
+        }
+        let link = Link::open(&mission_file.vehicle, "planner")?;
+        let cells = mission.grid().len();
+        let ports = Ports {
+            waypoints: link.outbox::<Waypoint>()?,
+            map: link.outbox::<MapChange>()?,
+            statuses: link.outbox::<MissionStatus>()?,
+            alerts: link.outbox::<AlertEvent>()?,
+            replies: link.outbox::<CommandReply>()?,
+            snapshots: link.snapshot_outbox(cells * 12)?,
+            detections: link.inbox::<Detection>()?,
+            // Commands wake the planner through the detections' listener (one shared event).
+            commands: link.inbox_unwoken::<Command>()?,
+        };
+        Ok(Stage {
+            mission,
+            journal,
+            journal_path,
+            records: recovered.records,
+            ports,
+        })
+    }
+
+    /// Holds over the positive `look` as the ground check says: applies its verdict, gives up
+    /// holding (deferred), or sleeps a while for the ground's word.
+    fn hold(&mut self, look: &PlannedLook, ground: &mut dyn GroundCheck) -> Result<(), StageError> {
+        match ground.answer(look) {
+            Answer::Verdict(verdict) => {
                 tracing::info!(
                     "ground check of look {} at cell {}: {verdict:?}",
                     look.sequence,
                     look.cell
                 );
-                stage.apply(LookRecord::Verdict {
+                self.apply(LookRecord::Verdict {
                     sequence: look.sequence,
                     verdict,
                     command: None,
-                })?;
-                continue;
+                })
             }
-            let since = match held_since {
-                Some((seq, at)) if seq == look.sequence => at,
-                _ => {
-                    let now = Instant::now();
-                    held_since = Some((look.sequence, now));
-                    now
-                }
-            };
-            if since.elapsed() >= verdict_wait {
+            Answer::Defer => {
                 tracing::warn!(
-                    "no word from the ground on look {} within {} ms: searching on, the alert stays open",
-                    look.sequence,
-                    verdict_wait.as_millis()
+                    "no word from the ground on look {} in time: searching on, the alert stays open",
+                    look.sequence
                 );
-                stage.apply(LookRecord::Deferred {
+                self.apply(LookRecord::Deferred {
                     sequence: look.sequence,
-                })?;
-                continue;
+                })
             }
-            let left = verdict_wait.saturating_sub(since.elapsed());
-            stage
-                .ports
-                .detections
-                .wait(left.clamp(Duration::from_millis(1), Duration::from_millis(200)))?;
-            // Detections that arrive meanwhile are resends of the held look: drop them.
-            stage.ports.detections.drain()?;
-            continue;
+            Answer::Wait(left) => {
+                self.ports
+                    .detections
+                    .wait(left.clamp(Duration::from_millis(1), Duration::from_millis(200)))?;
+                // Detections that arrive meanwhile are resends of the held look: drop them.
+                self.ports.detections.drain()?;
+                Ok(())
+            }
         }
-        let Some(look) = stage.mission.pending() else {
-            continue;
-        };
-        let due = match last_sent {
-            Some((seq, at)) if seq == look.sequence => at.elapsed() >= rerequest,
-            _ => true,
-        };
-        if due {
-            if matches!(last_sent, Some((seq, _)) if seq == look.sequence) {
-                tracing::warn!(
-                    "no detection for look {} within {} ms: sending its waypoint again",
-                    look.sequence,
-                    rerequest.as_millis()
-                );
-            }
-            stage
-                .ports
-                .waypoints
-                .send(waypoint(&stage.mission, &look, altitude))?;
-            if let Some((captured, detector_ns)) = timed.take() {
-                samples.push((wall_ns().saturating_sub(captured), detector_ns));
-            }
-            last_sent = Some((look.sequence, Instant::now()));
-        }
-        let waited = last_sent.map_or(Duration::ZERO, |(_, at)| at.elapsed());
-        let timeout = rerequest
-            .saturating_sub(waited)
-            .min(Duration::from_millis(200))
-            .max(Duration::from_millis(1));
-        stage.ports.detections.wait(timeout)?;
-        for d in stage.ports.detections.drain()? {
+    }
+
+    /// Applies the detections that arrived: the pending look's is journaled and applied, a
+    /// repeat is ignored, anything else is refused and logged.
+    fn take_detections(&mut self, requests: &mut Requests) -> Result<(), StageError> {
+        for d in self.ports.detections.drain()? {
             if d.version != WIRE_VERSION {
                 tracing::warn!(
                     "refused detection of frame {}: wire version {} (expected {WIRE_VERSION})",
@@ -590,19 +605,52 @@ pub fn run(mission_path: &Path) -> Result<StageExit, StageError> {
                 continue;
             }
             let cell = d.cell as CellId;
-            match stage.mission.check(d.waypoint_sequence, cell) {
+            match self.mission.check(d.waypoint_sequence, cell) {
                 Ok(false) => {}
                 Ok(true) => {
-                    stage.apply(LookRecord::Look {
+                    self.apply(LookRecord::Look {
                         sequence: d.waypoint_sequence,
                         cell,
                         detected: d.is_positive(),
                     })?;
-                    timed = Some((d.capture_timestamp_ns, d.latency_ns));
+                    requests.timed = Some((d.capture_timestamp_ns, d.latency_ns));
                 }
                 Err(e) => tracing::warn!("refused detection of frame {}: {e}", d.frame_sequence),
             }
         }
+        Ok(())
+    }
+
+    /// Writes the result, publishes the last status and the hold (or return-home) waypoint.
+    fn finish(
+        &self,
+        mission_file: &MissionFile,
+        target: CellId,
+        card: (f64, f64),
+        timing: LoopTiming,
+    ) -> Result<(), StageError> {
+        let mission = &self.mission;
+        let mut res = result(mission, &mission_file.vehicle, &self.records, target, card);
+        res.timing = timing;
+        write_result(&mission_file.output.result(), &res)?;
+        self.ports.statuses.send(status(mission))?;
+        let here = mission.current();
+        let goal = if mission.returns_home() {
+            mission.start()
+        } else {
+            here
+        };
+        let hold = PlannedLook {
+            sequence: mission.looks() + 1,
+            cell: goal,
+            from: here,
+            visit: 0,
+            depart_time_s: mission.clock().time_s,
+        };
+        let mut over = waypoint(mission, &hold, mission_file.area.altitude_m);
+        over.flags = WAYPOINT_MISSION_OVER;
+        self.ports.waypoints.send(over)?;
+        Ok(())
     }
 }
 
