@@ -34,7 +34,7 @@ impl std::fmt::Debug for Camera {
 
 impl Camera {
     /// The camera the mission file describes: the `sim` source (target frames over the
-    /// target's cell of the planner's grid) or the `folder` source, with images decoded and
+    /// target's cell of the mission's grid) or the `folder` source, with images decoded and
     /// converted to the output size and format now.
     pub fn from_mission(m: &MissionFile) -> Result<Camera, CameraError> {
         let c = &m.camera;
@@ -47,7 +47,7 @@ impl Camera {
         };
         let source: Box<dyn FrameSource> = match c.source {
             CameraSource::Sim => {
-                // The planner's grid of the mission, so the target's cell is the planner's.
+                // The mission's grid, the one the planner flies, so the target's cell is the planner's.
                 let grid = m.grid()?;
                 let target = grid.cell_at(m.world.target_x_m, m.world.target_y_m);
                 let target = CellId::try_from(target).map_err(|_| {

@@ -9,6 +9,7 @@ use groundlink::wire::{
     AlertMsg, CatchUp, CommandMsg, DetectionMsg, MapDelta, PoseMsg, ReplyMsg, StatusMsg,
     WaypointMsg,
 };
+use groundlink::{ZenohError, zenoh_error};
 use mission::TlsConfig;
 use serde::de::DeserializeOwned;
 use std::path::PathBuf;
@@ -24,13 +25,8 @@ pub enum LinkError {
     #[error(transparent)]
     Session(#[from] SessionError),
     /// zenoh refused an operation.
-    #[error("zenoh could not {action}: {message}")]
-    Zenoh {
-        /// What was being done.
-        action: String,
-        /// zenoh's error.
-        message: String,
-    },
+    #[error(transparent)]
+    Zenoh(#[from] ZenohError),
     /// A message could not be read.
     #[error("message on {key}: {reason}")]
     Decode {
@@ -47,14 +43,6 @@ pub enum LinkError {
         /// Why.
         reason: String,
     },
-}
-
-fn zerr<E: std::fmt::Display>(action: impl Into<String>) -> impl FnOnce(E) -> LinkError {
-    let action = action.into();
-    move |e| LinkError::Zenoh {
-        action,
-        message: e.to_string(),
-    }
 }
 
 /// How a ground station connects.
@@ -121,7 +109,7 @@ impl GroundLink {
                     });
                 })
                 .wait()
-                .map_err(zerr(format!("subscribe to {}", topic.name())))?;
+                .map_err(zenoh_error(format!("subscribe to {}", topic.name())))?;
             subscribers.push(sub);
         }
         let liveliness = session
@@ -136,7 +124,7 @@ impl GroundLink {
                 });
             })
             .wait()
-            .map_err(zerr("watch the stages' liveliness"))?;
+            .map_err(zenoh_error("watch the stages' liveliness"))?;
         Ok(GroundLink {
             session,
             prefix: settings.prefix.clone(),
@@ -195,7 +183,7 @@ impl GroundLink {
             .get(key(&self.prefix, vehicle, Topic::State))
             .timeout(timeout)
             .wait()
-            .map_err(zerr("query a catch-up"))?;
+            .map_err(zenoh_error("query a catch-up"))?;
         let mut last_error = "no answer".to_owned();
         while let Ok(reply) = replies.recv() {
             match reply.result() {
@@ -253,6 +241,7 @@ impl CommandSender {
             .put(key(&self.prefix, vehicle, Topic::Command), bytes)
             .congestion_control(Topic::Command.congestion_control())
             .wait()
-            .map_err(zerr("send a command"))
+            .map_err(zenoh_error("send a command"))?;
+        Ok(())
     }
 }

@@ -14,6 +14,23 @@ pub mod wire;
 
 use std::time::{SystemTime, UNIX_EPOCH};
 
+/// zenoh refused an operation: what was being done, with zenoh's error as the source.
+#[derive(Debug, thiserror::Error)]
+#[error("zenoh could not {action}: {source}")]
+pub struct ZenohError {
+    /// What was being done.
+    pub action: String,
+    /// zenoh's error.
+    #[source]
+    pub source: zenoh::Error,
+}
+
+/// A `map_err` adapter: the [`ZenohError`] of `action`.
+pub fn zenoh_error(action: impl Into<String>) -> impl FnOnce(zenoh::Error) -> ZenohError {
+    let action = action.into();
+    move |source| ZenohError { action, source }
+}
+
 /// Milliseconds since the Unix epoch now: the clock commands are issued and aged by.
 pub fn unix_ms() -> u64 {
     SystemTime::now()

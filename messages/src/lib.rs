@@ -187,7 +187,7 @@ pub struct FrameHeader {
     pub reserved: u32,
 }
 
-/// A cell of the search grid on the wire (row-major index, see the planner's grid).
+/// A cell of the search grid on the wire (row-major index, see the `mission` crate's grid).
 pub type CellId = u32;
 
 impl FrameHeader {

@@ -40,7 +40,7 @@ pub enum MissionError {
     },
 }
 
-/// The search area and the camera's footprint on it (see the planner's grid).
+/// The search area and the camera's footprint on it (see [`crate::grid`]).
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AreaConfig {

@@ -14,7 +14,8 @@ use crate::bridge::{
 };
 use groundlink::keys::{Topic, alive_key, key};
 use groundlink::session::{SessionError, open_session};
-use groundlink::unix_ms;
+use groundlink::{ZenohError, unix_ms, zenoh_error};
+
 use groundlink::wire::{
     CatchUp, CommandMsg, DetectionMsg, GridInfo, PoseMsg, ReplyMsg, ReplyOutcome, StatusMsg,
     WaypointMsg, ZENOH_WIRE_VERSION,
@@ -55,24 +56,11 @@ pub enum StageError {
     #[error(transparent)]
     Session(#[from] SessionError),
     /// zenoh refused a declaration.
-    #[error("zenoh could not {action}: {message}")]
-    Zenoh {
-        /// What was being done.
-        action: String,
-        /// zenoh's error.
-        message: String,
-    },
+    #[error(transparent)]
+    Zenoh(#[from] ZenohError),
     /// The alert store failed.
     #[error(transparent)]
     Bridge(#[from] BridgeError),
-}
-
-fn zerr<E: std::fmt::Display>(action: impl Into<String>) -> impl FnOnce(E) -> StageError {
-    let action = action.into();
-    move |e| StageError::Zenoh {
-        action,
-        message: e.to_string(),
-    }
 }
 
 /// What the catch-up queryable answers from; the stage's thread keeps it current.
@@ -178,7 +166,10 @@ pub fn run(mission_path: &Path) -> Result<(), StageError> {
             .declare_publisher(key(&prefix, &vehicle, topic))
             .congestion_control(topic.congestion_control())
             .wait()
-            .map_err(zerr(format!("declare the {} publisher", topic.name())))
+            .map_err(zenoh_error(format!(
+                "declare the {} publisher",
+                topic.name()
+            )))
     };
     let pub_pose = publisher(Topic::Pose)?;
     let pub_status = publisher(Topic::Status)?;
@@ -226,7 +217,7 @@ pub fn run(mission_path: &Path) -> Result<(), StageError> {
             }
         })
         .wait()
-        .map_err(zerr("declare the catch-up queryable"))?;
+        .map_err(zenoh_error("declare the catch-up queryable"))?;
 
     let (cmd_tx, cmd_rx) = mpsc::channel::<Vec<u8>>();
     let _commands_in = session
@@ -235,7 +226,7 @@ pub fn run(mission_path: &Path) -> Result<(), StageError> {
             let _ = cmd_tx.send(sample.payload().to_bytes().into_owned());
         })
         .wait()
-        .map_err(zerr("subscribe to commands"))?;
+        .map_err(zenoh_error("subscribe to commands"))?;
 
     let bounds = CommandBounds {
         cells: grid.len() as u32,
@@ -475,7 +466,7 @@ pub fn run(mission_path: &Path) -> Result<(), StageError> {
                         .liveliness()
                         .declare_token(alive_key(&prefix, &vehicle, stage))
                         .wait()
-                        .map_err(zerr(format!("declare the liveliness of {stage}")))?;
+                        .map_err(zenoh_error(format!("declare the liveliness of {stage}")))?;
                     tokens.insert(stage.clone(), token);
                 }
             }

@@ -1,4 +1,4 @@
-//! Shared by the telemetry crate's integration tests: a small driver for a real headless
+//! Shared by the ground crate's integration tests (and the process tests' browser test): a small driver for a real headless
 //! Chromium ([`chrome`]), a loopback HTTP/1.0 client ([`http`]) and fleet fixtures built from
 //! real ground events ([`fixture`]).
 //!
