@@ -1,7 +1,8 @@
 //! The camera stage's process: waypoints in, frames out over iceoryx2, until asked to stop.
 //!
-//! The loop sleeps on the waypoint topic's event (no polling), drains what arrived and, for the
-//! newest good waypoint, captures a frame straight into a shared-memory loan and publishes it.
+//! The stage runs the transport's [`run_loop`]: it sleeps on the waypoint topic's event (no
+//! polling), drains what arrived and, for the newest good waypoint, captures a frame straight
+//! into a shared-memory loan and publishes it.
 //! A waypoint received again with the same sequence (the planner re-requests after a lost
 //! frame or detection) is captured again and shows the same frame with a new frame sequence.
 
@@ -9,15 +10,9 @@ use crate::source::check_waypoint;
 use crate::{Camera, CameraError};
 use messages::{FrameHeader, Waypoint};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::AtomicBool;
 use std::time::Duration;
-use transport::{Link, TransportError};
-
-/// Longest sleep on the waypoint event before the stop flag is looked at again.
-pub const WAIT: Duration = Duration::from_millis(200);
-
-/// Waits in a row that may fail (e.g. interrupted by a signal) before the stage gives up.
-const MAX_FAILED_WAITS: u32 = 5;
+use transport::{Flow, FrameOutbox, Inbox, Link, StageLoop, TransportError, run_loop};
 
 /// Why the stage stopped with an error.
 #[derive(Debug, thiserror::Error)]
@@ -50,50 +45,70 @@ pub fn run(
     camera.set_stop_flag(stop.clone());
     let len = camera.frame_bytes();
     let link = Link::open(vehicle, "camera")?;
-    let waypoints = link.inbox::<Waypoint>()?;
-    let frames = link.frame_outbox(len)?;
-    let spec = camera.spec();
+    let mut stage = CameraStage {
+        waypoints: link.inbox::<Waypoint>()?,
+        frames: link.frame_outbox(len)?,
+        camera,
+        summary: RunSummary::default(),
+        holding: false,
+    };
+    let spec = stage.camera.spec();
     tracing::info!(
         "ready: {}x{} {}, {len} bytes per frame, first frame sequence {}",
         spec.width,
         spec.height,
         spec.format,
-        camera.next_sequence()
+        stage.camera.next_sequence()
     );
-    let mut summary = RunSummary::default();
-    let mut holding = false;
-    let mut failed_waits = 0;
-    while !stop.load(Ordering::SeqCst) {
-        // A signal interrupts the wait with an error before the stop handler's thread has set
-        // the flag; treat it as a wake-up, and give up only when waiting keeps failing.
-        if let Err(e) = waypoints.wait(WAIT) {
-            failed_waits += 1;
-            if failed_waits >= MAX_FAILED_WAITS {
-                return Err(e.into());
-            }
-        } else {
-            failed_waits = 0;
-        }
-        let Some(w) = newest_good(waypoints.drain()?, &mut summary) else {
-            continue;
+    run_loop(&mut stage, &stop)?;
+    let summary = stage.summary;
+    tracing::info!(
+        "stopping: {} frames sent, {} waypoints refused",
+        summary.frames,
+        summary.refused
+    );
+    Ok(summary)
+}
+
+/// The camera stage between turns: its ports, the camera and what it has done.
+struct CameraStage {
+    waypoints: Inbox<Waypoint>,
+    frames: FrameOutbox,
+    camera: Camera,
+    summary: RunSummary,
+    holding: bool,
+}
+
+impl StageLoop for CameraStage {
+    type Error = NodeError;
+
+    fn wait(&mut self, timeout: Duration) -> Result<(), TransportError> {
+        self.waypoints.wait(timeout)
+    }
+
+    /// Captures and publishes a frame for the newest good waypoint that arrived.
+    fn turn(&mut self) -> Result<Flow, NodeError> {
+        let Some(w) = newest_good(self.waypoints.drain()?, &mut self.summary) else {
+            return Ok(Flow::Continue);
         };
         if w.mission_over() {
-            if !holding {
+            if !self.holding {
                 tracing::info!("mission over (waypoint {}): holding", w.sequence);
-                holding = true;
+                self.holding = true;
             }
-            continue;
+            return Ok(Flow::Continue);
         }
-        holding = false;
+        self.holding = false;
+        let camera = &mut self.camera;
         let mut sent: Option<FrameHeader> = None;
-        let result = frames.send_with(len, |out| {
+        let result = self.frames.send_with(camera.frame_bytes(), |out| {
             let h = camera.capture(&w, out)?;
             sent = Some(h);
             Ok::<_, CameraError>(h)
         })?;
         match result {
             Ok(()) => {
-                summary.frames += 1;
+                self.summary.frames += 1;
                 if let Some(h) = sent {
                     tracing::debug!(
                         "frame {}: waypoint {} cell {} visit {} at t={:.1} s ({})",
@@ -106,20 +121,16 @@ pub fn run(
                     );
                 }
             }
-            Err(CameraError::Stopped { .. }) => break,
+            // The capture saw the stop flag: the loop sees it before the next turn.
+            Err(CameraError::Stopped { .. }) => {}
             Err(e @ CameraError::BadWaypoint { .. }) => {
-                summary.refused += 1;
+                self.summary.refused += 1;
                 tracing::warn!("{e}");
             }
             Err(e) => return Err(e.into()),
         }
+        Ok(Flow::Continue)
     }
-    tracing::info!(
-        "stopping: {} frames sent, {} waypoints refused",
-        summary.frames,
-        summary.refused
-    );
-    Ok(summary)
 }
 
 /// The last waypoint of `batch` that passes [`check_waypoint`]; the others that fail are

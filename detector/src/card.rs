@@ -190,8 +190,15 @@ impl ModelCard {
         self.calibration.map_or(1.0, |c| c.temperature as f32)
     }
 
+    /// Checks the card section by section; the reason names the field.
     fn check(&self) -> Result<(), String> {
-        let i = &self.input;
+        self.check_classes()?;
+        self.check_input()?;
+        self.check_rates()
+    }
+
+    /// At least two classes, one of them `spare`, and targets among the others.
+    fn check_classes(&self) -> Result<(), String> {
         if self.classes.len() < 2 {
             return Err(format!("needs at least 2 classes, has {:?}", self.classes));
         }
@@ -212,6 +219,12 @@ impl ModelCard {
                 ));
             }
         }
+        Ok(())
+    }
+
+    /// The input tensor's layout, type, size and normalisation.
+    fn check_input(&self) -> Result<(), String> {
+        let i = &self.input;
         if i.layout != "NCHW" {
             return Err(format!(
                 "input.layout is {:?}, only \"NCHW\" is supported",
@@ -254,6 +267,11 @@ impl ModelCard {
         if !(i.mean.iter().all(|m| m.is_finite()) && i.scale.is_finite() && i.scale > 0.0) {
             return Err("input.mean / input.scale must be finite (scale > 0)".into());
         }
+        Ok(())
+    }
+
+    /// The planner's rates and threshold, the calibration and the ROC curve.
+    fn check_rates(&self) -> Result<(), String> {
         for (k, v) in [("e_d", self.planner.e_d), ("e_f", self.planner.e_f)] {
             if !(0.0..=1.0).contains(&v) {
                 return Err(format!("planner.{k} = {v} is not a probability"));

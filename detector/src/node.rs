@@ -2,8 +2,8 @@
 //! [`Detection`] per frame out.
 //!
 //! [`Stage::open`] loads the model and opens the vehicle's services (node `<vehicle>-detector`);
-//! [`Stage::run`] sleeps on the frame event (200 ms timeout, no polling), drains every frame
-//! waiting, checks each header against the mission's camera ([`check_frame`]), classifies the
+//! [`Stage::run`] runs the transport's [`run_loop`]: it sleeps on the frame event (no
+//! polling), drains every frame waiting, checks each header against the mission's camera ([`check_frame`]), classifies the
 //! frame straight from shared memory ([`crate::Detector::classify_frame`], tiles are views) and
 //! publishes the best tile's verdict. A frame that fails the check is refused with one line on
 //! stderr and the stage carries on; it stops when the stop flag is set.
@@ -14,12 +14,9 @@ use crate::{Detector, DetectorError, DetectorOptions, FrameVerdict};
 use messages::{Detection, FrameError, FrameHeader, FrameRef, PixelFormat, WIRE_VERSION};
 use mission::MissionFile;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
-use transport::{FrameInbox, Link, Outbox, TransportError};
-
-/// How long one wait for a frame lasts before the stop flag is looked at again.
-pub const WAIT: Duration = Duration::from_millis(200);
+use transport::{Flow, FrameInbox, Link, Outbox, StageLoop, TransportError, run_loop};
 
 /// The node name's stage part: the node is `<vehicle>-detector`.
 pub const STAGE_NAME: &str = "detector";
@@ -267,29 +264,11 @@ impl Stage {
         )
     }
 
-    /// Serves frames until `stop` is set; returns the counts. Transport and model failures end
-    /// the loop with an error (launch restarts the stage); a bad frame does not. A wait
-    /// interrupted by a signal while `stop` is set ends the loop cleanly.
+    /// Serves frames until `stop` is set (the transport's [`run_loop`]); returns the counts.
+    /// Transport and model failures end the loop with an error (launch restarts the stage); a
+    /// bad frame does not.
     pub fn run(&mut self, stop: &AtomicBool) -> Result<NodeStats, NodeError> {
-        while !stop.load(Ordering::SeqCst) {
-            if let Err(e) = self.frames.wait(WAIT) {
-                // SIGINT/SIGTERM interrupt the wait (iceoryx2 reports `InterruptSignal`); the
-                // stop handler has set the flag by then, so that is a clean stop.
-                if stop.load(Ordering::SeqCst) {
-                    break;
-                }
-                return Err(e.into());
-            }
-            while !stop.load(Ordering::SeqCst) {
-                let Some(sample) = self.frames.receive()? else {
-                    break;
-                };
-                let received = Instant::now();
-                self.stats.received += 1;
-                let header = *sample.user_header();
-                self.handle(&header, sample.payload(), received)?;
-            }
-        }
+        run_loop(self, stop)?;
         Ok(self.stats)
     }
 
@@ -330,6 +309,25 @@ impl Stage {
             );
         }
         Ok(())
+    }
+}
+
+impl StageLoop for Stage {
+    type Error = NodeError;
+
+    fn wait(&mut self, timeout: Duration) -> Result<(), TransportError> {
+        self.frames.wait(timeout)
+    }
+
+    /// Classifies every frame waiting and publishes its detection.
+    fn turn(&mut self) -> Result<Flow, NodeError> {
+        while let Some(sample) = self.frames.receive()? {
+            let received = Instant::now();
+            self.stats.received += 1;
+            let header = *sample.user_header();
+            self.handle(&header, sample.payload(), received)?;
+        }
+        Ok(Flow::Continue)
     }
 }
 

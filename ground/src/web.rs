@@ -19,8 +19,8 @@
 
 use crate::fleet::{Fleet, VehicleState};
 use groundlink::unix_ms;
-use groundlink::wire::{CommandKind, CommandMsg, PriorMsg};
-use serde::{Deserialize, Serialize};
+use groundlink::wire::{CommandBody, CommandKind, CommandMsg, GroundCommand};
+use serde::Serialize;
 use serde_json::{Value, json};
 use std::io::Read;
 use std::net::SocketAddr;
@@ -246,19 +246,6 @@ fn luminance(c: [u8; 3]) -> f64 {
     0.2126 * lin(c[0]) + 0.7152 * lin(c[1]) + 0.0722 * lin(c[2])
 }
 
-/// A command as the page posts it (the id, time and sender are the station's).
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct CommandRequest {
-    kind: CommandKind,
-    #[serde(default)]
-    look: Option<u64>,
-    #[serde(default)]
-    cell: Option<u32>,
-    #[serde(default)]
-    prior: Option<PriorMsg>,
-}
-
 /// An answer: status and JSON body, or a file.
 struct Reply {
     status: u16,
@@ -399,7 +386,8 @@ fn read_body(request: &mut Request) -> Result<Vec<u8>, Reply> {
     Ok(body)
 }
 
-/// Checks a posted command against what the fleet knows, records it and sends it.
+/// Checks a posted command (its form and numbers by the wire's one reading of a command,
+/// an alert's look and cell against what the fleet knows), records it and sends it.
 fn command(
     vehicle: &str,
     body: &[u8],
@@ -410,20 +398,11 @@ fn command(
     let command = {
         let mut f = lock(fleet);
         let v = known(&f, vehicle)?;
-        let req: CommandRequest = serde_json::from_slice(body)
+        let req: CommandBody = serde_json::from_slice(body)
             .map_err(|e| bad(format!("the body is not a command: {e}")))?;
-        let kind_name = serde_json::to_value(req.kind)
-            .ok()
-            .and_then(|k| k.as_str().map(str::to_owned))
-            .unwrap_or_default();
-        let alert = match req.kind {
-            CommandKind::Confirm | CommandKind::Reject => {
-                if req.prior.is_some() {
-                    return Err(bad(format!("{kind_name} takes no prior")));
-                }
-                let (Some(look), Some(cell)) = (req.look, req.cell) else {
-                    return Err(bad(format!("{kind_name} needs the alert's look and cell")));
-                };
+        let what = GroundCommand::try_from(&req).map_err(|e| bad(e.to_string()))?;
+        let alert = match what {
+            GroundCommand::Verdict { look, cell, .. } => {
                 let a = v
                     .alerts
                     .get(&look)
@@ -437,23 +416,7 @@ fn command(
                 }
                 Some((look, cell))
             }
-            CommandKind::NewPrior => {
-                if req.look.is_some() || req.cell.is_some() {
-                    return Err(bad("new-prior takes no look or cell".into()));
-                }
-                let p = req
-                    .prior
-                    .as_ref()
-                    .ok_or_else(|| bad("new-prior needs a prior".into()))?;
-                check_prior(p).map_err(bad)?;
-                None
-            }
-            CommandKind::Abort | CommandKind::ReturnHome => {
-                if req.look.is_some() || req.cell.is_some() || req.prior.is_some() {
-                    return Err(bad(format!("{kind_name} takes no look, cell or prior")));
-                }
-                None
-            }
+            GroundCommand::Stop { .. } | GroundCommand::NewPrior(_) => None,
         };
         f.command(vehicle, req.kind, alert, req.prior)
     };
@@ -461,25 +424,6 @@ fn command(
     // Outside the lock: the sink may take time (network) or read the fleet itself.
     sink(vehicle, command);
     Ok(Reply::json(200, &json!({ "id": id })))
-}
-
-fn check_prior(p: &PriorMsg) -> Result<(), String> {
-    if !(p.x_m.is_finite() && p.y_m.is_finite()) {
-        return Err("the prior's mean must be finite".into());
-    }
-    if !(p.sigma_m.is_finite() && p.sigma_m > 0.0) {
-        return Err(format!(
-            "the prior's sigma_m must be positive, not {}",
-            p.sigma_m
-        ));
-    }
-    if !(0.0..1.0).contains(&p.uniform_weight) {
-        return Err(format!(
-            "the prior's uniform_weight must be in [0, 1), not {}",
-            p.uniform_weight
-        ));
-    }
-    Ok(())
 }
 
 /// A pending command as the page shows it.
@@ -615,32 +559,5 @@ mod tests {
         assert!(decode("uav%2").is_err());
         assert!(decode("uav%zz").is_err());
         assert!(decode("%ff").is_err());
-    }
-
-    #[test]
-    fn a_prior_must_be_finite_with_a_positive_sigma_and_a_uniform_share_below_one() {
-        let ok = PriorMsg {
-            x_m: 10.0,
-            y_m: 20.0,
-            sigma_m: 5.0,
-            uniform_weight: 0.2,
-        };
-        assert!(check_prior(&ok).is_ok());
-        for bad in [
-            PriorMsg {
-                sigma_m: 0.0,
-                ..ok.clone()
-            },
-            PriorMsg {
-                uniform_weight: 1.0,
-                ..ok.clone()
-            },
-            PriorMsg {
-                x_m: f64::NAN,
-                ..ok.clone()
-            },
-        ] {
-            assert!(check_prior(&bad).is_err(), "{bad:?} accepted");
-        }
     }
 }

@@ -72,7 +72,7 @@ fn bad_commands_are_refused_with_a_reason_and_never_sent() {
             "/api/command/uav1",
             r#"{"kind":"confirm","look":2}"#,
             400,
-            "needs the alert's look and cell",
+            "confirm needs `look` and `cell`",
         ),
         (
             "/api/command/uav1",
@@ -97,13 +97,13 @@ fn bad_commands_are_refused_with_a_reason_and_never_sent() {
             "/api/command/uav1",
             r#"{"kind":"abort","look":2}"#,
             400,
-            "takes no look",
+            "abort takes no `look`",
         ),
         (
             "/api/command/uav1",
             r#"{"kind":"new-prior"}"#,
             400,
-            "needs a prior",
+            "new-prior needs `prior`",
         ),
         (
             "/api/command/uav1",

@@ -6,6 +6,7 @@
 //! its bytes: a ground station of another version, a script or a log reader can read it.
 
 pub use messages::MissionState;
+pub use messages::{CommandError, GroundCommand, PriorUpdate, Verdict};
 use serde::{Deserialize, Serialize};
 
 /// Version of these messages; a ground station refuses a catch-up of another version.
@@ -290,6 +291,146 @@ pub struct CommandMsg {
     pub from: Option<String>,
 }
 
+impl CommandMsg {
+    /// The command `body` with the station's `id`, issue time and name.
+    pub fn new(id: u64, body: CommandBody, issued_unix_ms: u64, from: Option<String>) -> Self {
+        CommandMsg {
+            id,
+            kind: body.kind,
+            look: body.look,
+            cell: body.cell,
+            prior: body.prior,
+            issued_unix_ms,
+            from,
+        }
+    }
+
+    /// What the command asks, as the wire spells it.
+    pub fn body(&self) -> CommandBody {
+        CommandBody {
+            kind: self.kind,
+            look: self.look,
+            cell: self.cell,
+            prior: self.prior.clone(),
+        }
+    }
+}
+
+/// What a command asks, as the wire spells it: the kind and the fields it takes (a station's
+/// page posts this; the station adds the id, the time and its name).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CommandBody {
+    /// What it asks.
+    pub kind: CommandKind,
+    /// (confirm, reject) the alert's look.
+    #[serde(default)]
+    pub look: Option<u64>,
+    /// (confirm, reject) the alert's cell.
+    #[serde(default)]
+    pub cell: Option<u32>,
+    /// (new-prior) the prior.
+    #[serde(default)]
+    pub prior: Option<PriorMsg>,
+}
+
+impl TryFrom<&CommandBody> for GroundCommand {
+    type Error = CommandError;
+
+    /// The one reading of a wire command: each kind with exactly the fields it takes, and its
+    /// numbers checked ([`GroundCommand::check`]; the grid's bounds are the vehicle's to check).
+    fn try_from(b: &CommandBody) -> Result<GroundCommand, CommandError> {
+        let kind = b.kind.name();
+        let command = match b.kind {
+            CommandKind::Confirm | CommandKind::Reject => {
+                if b.prior.is_some() {
+                    return Err(CommandError::Extra {
+                        kind,
+                        fields: "prior",
+                    });
+                }
+                let (Some(look), Some(cell)) = (b.look, b.cell) else {
+                    return Err(CommandError::Missing {
+                        kind,
+                        fields: "look` and `cell",
+                    });
+                };
+                let verdict = if b.kind == CommandKind::Confirm {
+                    Verdict::Confirmed
+                } else {
+                    Verdict::Rejected
+                };
+                GroundCommand::Verdict {
+                    look,
+                    cell,
+                    verdict,
+                }
+            }
+            CommandKind::Abort | CommandKind::ReturnHome => {
+                if b.look.is_some() || b.cell.is_some() || b.prior.is_some() {
+                    return Err(CommandError::Extra {
+                        kind,
+                        fields: "look`, `cell` or `prior",
+                    });
+                }
+                GroundCommand::Stop {
+                    home: b.kind == CommandKind::ReturnHome,
+                }
+            }
+            CommandKind::NewPrior => {
+                if b.look.is_some() || b.cell.is_some() {
+                    return Err(CommandError::Extra {
+                        kind,
+                        fields: "look` or `cell",
+                    });
+                }
+                let Some(p) = &b.prior else {
+                    return Err(CommandError::Missing {
+                        kind,
+                        fields: "prior",
+                    });
+                };
+                GroundCommand::NewPrior(PriorUpdate::from(p))
+            }
+        };
+        command.check(None)?;
+        Ok(command)
+    }
+}
+
+impl TryFrom<&CommandMsg> for GroundCommand {
+    type Error = CommandError;
+
+    /// Reads the command's body (see [`CommandBody`]'s conversion).
+    fn try_from(c: &CommandMsg) -> Result<GroundCommand, CommandError> {
+        GroundCommand::try_from(&c.body())
+    }
+}
+
+impl From<&PriorMsg> for PriorUpdate {
+    fn from(p: &PriorMsg) -> PriorUpdate {
+        PriorUpdate {
+            x_m: p.x_m,
+            y_m: p.y_m,
+            sigma_m: p.sigma_m,
+            uniform_weight: p.uniform_weight,
+        }
+    }
+}
+
+impl CommandKind {
+    /// The kind as the wire spells it (`return-home`, …).
+    pub fn name(self) -> &'static str {
+        match self {
+            CommandKind::Confirm => "confirm",
+            CommandKind::Reject => "reject",
+            CommandKind::Abort => "abort",
+            CommandKind::ReturnHome => "return-home",
+            CommandKind::NewPrior => "new-prior",
+        }
+    }
+}
+
 /// How the vehicle took a command.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -313,4 +454,77 @@ pub struct ReplyMsg {
     pub outcome: ReplyOutcome,
     /// Why it was refused.
     pub reason: Option<String>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn body(kind: CommandKind, look: Option<u64>, cell: Option<u32>, prior: bool) -> CommandBody {
+        CommandBody {
+            kind,
+            look,
+            cell,
+            prior: prior.then_some(PriorMsg {
+                x_m: 10.0,
+                y_m: 20.0,
+                sigma_m: 30.0,
+                uniform_weight: 0.1,
+            }),
+        }
+    }
+
+    #[test]
+    fn each_kind_reads_with_exactly_its_fields() {
+        let read = |b: CommandBody| GroundCommand::try_from(&b);
+        assert_eq!(
+            read(body(CommandKind::Confirm, Some(3), Some(7), false)),
+            Ok(GroundCommand::Verdict {
+                look: 3,
+                cell: 7,
+                verdict: Verdict::Confirmed
+            })
+        );
+        assert_eq!(
+            read(body(CommandKind::ReturnHome, None, None, false)),
+            Ok(GroundCommand::Stop { home: true })
+        );
+        assert!(matches!(
+            read(body(CommandKind::NewPrior, None, None, true)),
+            Ok(GroundCommand::NewPrior(p)) if p.sigma_m == 30.0
+        ));
+        assert!(matches!(
+            read(body(CommandKind::Reject, Some(3), None, false)),
+            Err(CommandError::Missing { kind: "reject", .. })
+        ));
+        assert!(matches!(
+            read(body(CommandKind::Abort, Some(3), None, false)),
+            Err(CommandError::Extra { kind: "abort", .. })
+        ));
+        assert!(matches!(
+            read(body(CommandKind::NewPrior, None, None, false)),
+            Err(CommandError::Missing {
+                kind: "new-prior",
+                ..
+            })
+        ));
+        assert_eq!(
+            read(body(CommandKind::Confirm, Some(0), Some(7), false)),
+            Err(CommandError::LookZero)
+        );
+    }
+
+    #[test]
+    fn a_kinds_name_is_its_wire_spelling() {
+        for kind in [
+            CommandKind::Confirm,
+            CommandKind::Reject,
+            CommandKind::Abort,
+            CommandKind::ReturnHome,
+            CommandKind::NewPrior,
+        ] {
+            let wire = serde_json::to_value(kind).expect("a kind serializes");
+            assert_eq!(wire.as_str(), Some(kind.name()));
+        }
+    }
 }

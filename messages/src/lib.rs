@@ -12,8 +12,10 @@
 
 #![warn(missing_docs)]
 
+pub mod command;
 pub mod wire;
 
+pub use command::{CommandArea, CommandError, GroundCommand, PlannerCommand, PriorUpdate, Verdict};
 pub use wire::{
     AlertEvent, Command, CommandReply, Detection, MapChange, MissionState, MissionStatus,
     SnapshotHeader, Waypoint,

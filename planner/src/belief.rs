@@ -31,7 +31,7 @@ pub struct SensorModel {
 }
 
 /// Why a sensor model is refused.
-#[derive(Debug, Error, PartialEq)]
+#[derive(Debug, Clone, Error, PartialEq)]
 pub enum SensorError {
     /// A rate outside [0, 1) or a sensor whose "nothing seen" carries no evidence.
     #[error("invalid sensor model e_d = {e_d}, e_f = {e_f}: {reason}")]

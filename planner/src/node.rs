@@ -13,22 +13,23 @@
 use crate::ground_check::{self, Answer, GroundCheck};
 use crate::journal::{Journal, JournalError};
 use crate::online::{
-    AlertStatus, GroundCommand, LookRecord, MissionSpec, ObservationError, OnlineMission,
-    PlannedLook, PriorUpdate, Verdict,
+    AlertStatus, LookRecord, MissionSpec, ObservationError, OnlineMission, PlannedLook, Verdict,
 };
-use crate::setup::{SetupError, vehicle_setup};
-use messages::wire::{AlertCode, CommandCode, NO_CELL, ReplyCode, WAYPOINT_MISSION_OVER};
+use crate::setup::{SetupError, VehicleSetup, vehicle_setup};
+use messages::wire::{AlertCode, NO_CELL, ReplyCode, WAYPOINT_MISSION_OVER};
 use messages::{
     AlertEvent, Command, CommandReply, Detection, MapChange, MissionState, MissionStatus,
-    SnapshotHeader, WIRE_VERSION, Waypoint,
+    PlannerCommand, SnapshotHeader, WIRE_VERSION, Waypoint,
 };
 use mission::grid::CellId;
 use mission::result::{InFlightRates, LoopTiming, MissionEnd, MissionResult};
 use mission::{MissionError, MissionFile};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
-use transport::{Inbox, Link, Outbox, SnapshotOutbox, TransportError, stop_flag};
+use transport::{
+    Ended, Flow, Inbox, Link, Outbox, SnapshotOutbox, StageLoop, TransportError, run_loop,
+    stop_flag,
+};
 
 /// Why the planner stage stopped with an error.
 #[derive(Debug, thiserror::Error)]
@@ -184,35 +185,6 @@ pub enum StageExit {
     MissionOver,
     /// Asked to stop (SIGINT/SIGTERM) before the mission ended.
     Stopped,
-}
-
-/// The ground command a wire [`Command`] carries, or why it cannot be read.
-pub fn ground_command(c: &Command) -> Result<Option<GroundCommand>, String> {
-    if c.version != WIRE_VERSION {
-        return Err(format!(
-            "wire version {} (expected {WIRE_VERSION})",
-            c.version
-        ));
-    }
-    let verdict = |verdict| GroundCommand::Verdict {
-        look: c.look,
-        cell: c.cell as CellId,
-        verdict,
-    };
-    Ok(match CommandCode::from_raw(c.kind) {
-        None => return Err(format!("unknown command kind {}", c.kind)),
-        Some(CommandCode::Sync) => None,
-        Some(CommandCode::Confirm) => Some(verdict(Verdict::Confirmed)),
-        Some(CommandCode::Reject) => Some(verdict(Verdict::Rejected)),
-        Some(CommandCode::Abort) => Some(GroundCommand::Stop { home: false }),
-        Some(CommandCode::ReturnHome) => Some(GroundCommand::Stop { home: true }),
-        Some(CommandCode::NewPrior) => Some(GroundCommand::NewPrior(PriorUpdate {
-            x_m: c.prior_x_m,
-            y_m: c.prior_y_m,
-            sigma_m: c.prior_sigma_m,
-            uniform_weight: c.prior_uniform_weight,
-        })),
-    })
 }
 
 /// The ports of the planner stage.
@@ -372,24 +344,26 @@ impl Stage {
     /// Takes one ground command: applies it once (journaled), or refuses it; replies.
     fn command(&mut self, c: &Command) -> Result<(), StageError> {
         let reply = |outcome, reason: &str| CommandReply::new(c.id, outcome, reason);
-        let answer = match ground_command(c) {
-            Err(reason) => reply(ReplyCode::Refused, &reason),
-            Ok(None) => {
+        let answer = match PlannerCommand::try_from(c) {
+            Err(bad) => reply(ReplyCode::Refused, &bad.to_string()),
+            Ok(PlannerCommand::Sync) => {
                 self.sync()?;
                 return Ok(());
             }
-            Ok(Some(command)) => match self.mission.command_record(c.id, &command) {
-                Ok(Some(record)) => {
-                    tracing::info!("ground command {}: {command:?}", c.id);
-                    self.apply(record)?;
-                    reply(ReplyCode::Applied, "")
+            Ok(PlannerCommand::Ground(command)) => {
+                match self.mission.command_record(c.id, &command) {
+                    Ok(Some(record)) => {
+                        tracing::info!("ground command {}: {command:?}", c.id);
+                        self.apply(record)?;
+                        reply(ReplyCode::Applied, "")
+                    }
+                    Ok(None) => reply(ReplyCode::Duplicate, "applied before"),
+                    Err(refused) => {
+                        tracing::warn!("ground command {} refused: {refused}", c.id);
+                        reply(ReplyCode::Refused, &refused.to_string())
+                    }
                 }
-                Ok(None) => reply(ReplyCode::Duplicate, "applied before"),
-                Err(refused) => {
-                    tracing::warn!("ground command {} refused: {refused}", c.id);
-                    reply(ReplyCode::Refused, &refused.to_string())
-                }
-            },
+            }
         };
         self.ports.replies.send(answer)?;
         Ok(())
@@ -409,32 +383,93 @@ fn record_sequence(record: &LookRecord) -> u64 {
 /// the process is asked to stop.
 pub fn run(mission_path: &Path) -> Result<StageExit, StageError> {
     let mission_file = MissionFile::load(mission_path)?;
-    let setup = vehicle_setup(&mission_file)?;
-    let mut stage = Stage::open(&mission_file, setup.spec, &setup.fingerprint)?;
-    let mut ground = ground_check::for_mission(&mission_file, setup.target);
-    let mut requests = Requests::new(&mission_file);
+    let VehicleSetup {
+        spec,
+        target,
+        card,
+        fingerprint,
+    } = vehicle_setup(&mission_file)?;
+    let stage = Stage::open(&mission_file, spec, &fingerprint)?;
     let stop = stop_flag()?;
     // A telemetry stage already running learns the state of a (re)started planner.
     stage.sync()?;
-    loop {
-        if stop.load(Ordering::SeqCst) {
-            return Ok(StageExit::Stopped);
+    let mut flight = Flight {
+        stage,
+        ground: ground_check::for_mission(&mission_file, target),
+        requests: Requests::new(&mission_file),
+        hold_left: None,
+        mission_file,
+        target,
+        card: (card.e_d, card.e_f),
+    };
+    Ok(match run_loop(&mut flight, &stop)? {
+        Ended::Done => StageExit::MissionOver,
+        Ended::Stopped => StageExit::Stopped,
+    })
+}
+
+/// The planner stage as the transport's loop drives it: the stage, the ground check, the
+/// waypoint requests, and how long the ground check still lets the drone hold.
+struct Flight {
+    stage: Stage,
+    ground: Box<dyn GroundCheck>,
+    requests: Requests,
+    hold_left: Option<Duration>,
+    mission_file: MissionFile,
+    /// The simulated world's target cell, for the result.
+    target: CellId,
+    /// The card's (e_d, e_f), for the result.
+    card: (f64, f64),
+}
+
+impl StageLoop for Flight {
+    type Error = StageError;
+
+    /// Commands wake the planner through the detections' listener (one shared event).
+    fn wait(&mut self, timeout: Duration) -> Result<(), TransportError> {
+        self.stage.ports.detections.wait(timeout)
+    }
+
+    /// While holding, until the ground check's next look at its answer; else until the
+    /// pending waypoint's re-request is due.
+    fn timeout(&self) -> Duration {
+        match self.hold_left {
+            Some(left) => left.clamp(Duration::from_millis(1), Duration::from_millis(200)),
+            None => self.requests.timeout(),
         }
-        for c in stage.ports.commands.drain()? {
-            stage.command(&c)?;
-        }
-        if stage.mission.end().is_some() {
-            let timing = LoopTiming::from_samples(&requests.samples);
-            let card = (setup.card.e_d, setup.card.e_f);
-            stage.finish(&mission_file, setup.target, card, timing)?;
-            return Ok(StageExit::MissionOver);
-        }
-        if let Some(look) = stage.mission.awaiting_verdict() {
-            stage.hold(&look, ground.as_mut())?;
-        } else if let Some(look) = stage.mission.pending() {
-            requests.send_if_due(&stage, &look)?;
-            stage.ports.detections.wait(requests.timeout())?;
-            stage.take_detections(&mut requests)?;
+    }
+
+    /// Applies commands and detections until the mission needs to wait: for the ground's
+    /// word over a positive look, or for the pending look's detection.
+    fn turn(&mut self) -> Result<Flow, StageError> {
+        let stage = &mut self.stage;
+        loop {
+            for c in stage.ports.commands.drain()? {
+                stage.command(&c)?;
+            }
+            if stage.mission.end().is_some() {
+                let timing = LoopTiming::from_samples(&self.requests.samples);
+                stage.finish(&self.mission_file, self.target, self.card, timing)?;
+                return Ok(Flow::Done);
+            }
+            self.hold_left = None;
+            if let Some(look) = stage.mission.awaiting_verdict() {
+                match stage.hold(&look, self.ground.as_mut())? {
+                    Some(left) => {
+                        self.hold_left = Some(left);
+                        return Ok(Flow::Continue);
+                    }
+                    None => continue,
+                }
+            }
+            let Some(look) = stage.mission.pending() else {
+                return Ok(Flow::Continue);
+            };
+            if stage.take_detections(&mut self.requests)? {
+                continue;
+            }
+            self.requests.send_if_due(stage, &look)?;
+            return Ok(Flow::Continue);
         }
     }
 }
@@ -556,9 +591,13 @@ impl Stage {
         })
     }
 
-    /// Holds over the positive `look` as the ground check says: applies its verdict, gives up
-    /// holding (deferred), or sleeps a while for the ground's word.
-    fn hold(&mut self, look: &PlannedLook, ground: &mut dyn GroundCheck) -> Result<(), StageError> {
+    /// Holds over the positive `look` as the ground check says: applies its verdict, or gives
+    /// up holding (deferred), or returns how long the check still waits for the ground's word.
+    fn hold(
+        &mut self,
+        look: &PlannedLook,
+        ground: &mut dyn GroundCheck,
+    ) -> Result<Option<Duration>, StageError> {
         match ground.answer(look) {
             Answer::Verdict(verdict) => {
                 tracing::info!(
@@ -570,7 +609,7 @@ impl Stage {
                     sequence: look.sequence,
                     verdict,
                     command: None,
-                })
+                })?;
             }
             Answer::Defer => {
                 tracing::warn!(
@@ -579,22 +618,21 @@ impl Stage {
                 );
                 self.apply(LookRecord::Deferred {
                     sequence: look.sequence,
-                })
+                })?;
             }
             Answer::Wait(left) => {
-                self.ports
-                    .detections
-                    .wait(left.clamp(Duration::from_millis(1), Duration::from_millis(200)))?;
                 // Detections that arrive meanwhile are resends of the held look: drop them.
                 self.ports.detections.drain()?;
-                Ok(())
+                return Ok(Some(left));
             }
         }
+        Ok(None)
     }
 
     /// Applies the detections that arrived: the pending look's is journaled and applied, a
-    /// repeat is ignored, anything else is refused and logged.
-    fn take_detections(&mut self, requests: &mut Requests) -> Result<(), StageError> {
+    /// repeat is ignored, anything else is refused and logged. True when a look was applied.
+    fn take_detections(&mut self, requests: &mut Requests) -> Result<bool, StageError> {
+        let mut applied = false;
         for d in self.ports.detections.drain()? {
             if d.version != WIRE_VERSION {
                 tracing::warn!(
@@ -614,11 +652,12 @@ impl Stage {
                         detected: d.is_positive(),
                     })?;
                     requests.timed = Some((d.capture_timestamp_ns, d.latency_ns));
+                    applied = true;
                 }
                 Err(e) => tracing::warn!("refused detection of frame {}: {e}", d.frame_sequence),
             }
         }
-        Ok(())
+        Ok(applied)
     }
 
     /// Writes the result, publishes the last status and the hold (or return-home) waypoint.

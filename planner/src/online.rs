@@ -22,6 +22,8 @@ use crate::energy::FlightEnergy;
 use crate::planners::Kinematics;
 use crate::planners::{Planner, PlannerError, PlannerKind, SearchState};
 use crate::prior::{Gaussian2, MixtureSpec, Prior, PriorError};
+use messages::CommandArea;
+pub use messages::{GroundCommand, PriorUpdate, Verdict};
 use mission::grid::{CellId, Grid};
 pub use mission::result::MissionEnd;
 use serde::{Deserialize, Serialize};
@@ -43,85 +45,29 @@ pub struct MissionParams {
     pub energy: FlightEnergy,
 }
 
-/// What the ground team says of a positive detection.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Verdict {
-    /// The target is there: the mission ends, found.
-    Confirmed,
-    /// A false alarm: the cell is ruled out and the search goes on.
-    Rejected,
-}
-
-/// A new prior from the ground: one Gaussian bump plus a uniform share (local metres).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct PriorUpdate {
-    /// Mean east, metres.
-    pub x_m: f64,
-    /// Mean north, metres.
-    pub y_m: f64,
-    /// Standard deviation, metres.
-    pub sigma_m: f64,
-    /// Share of the mass spread evenly, in [0, 1).
-    pub uniform_weight: f64,
-}
-
-impl PriorUpdate {
-    /// The prior over `grid`; refused when the bump's centre lies outside the area or a value
-    /// is out of range.
-    pub fn prior(&self, grid: &Grid) -> Result<Prior, PriorError> {
-        let (w, h) = (
-            grid.cols as f64 * grid.cell_w,
-            grid.rows as f64 * grid.cell_h,
-        );
-        if !(self.x_m >= 0.0 && self.x_m <= w && self.y_m >= 0.0 && self.y_m <= h) {
-            return Err(PriorError::BadMixture(format!(
-                "centre ({}, {}) m lies outside the area of {w:.0} m × {h:.0} m",
-                self.x_m, self.y_m
-            )));
-        }
-        if !(0.0..1.0).contains(&self.uniform_weight) {
-            return Err(PriorError::BadMixture(format!(
-                "uniform weight {} is not in [0, 1)",
-                self.uniform_weight
-            )));
-        }
-        Prior::mixture(
-            grid,
-            &MixtureSpec {
-                components: vec![Gaussian2 {
-                    mean_x: self.x_m,
-                    mean_y: self.y_m,
-                    sigma_x: self.sigma_m,
-                    sigma_y: self.sigma_m,
-                    rho: 0.0,
-                    weight: 1.0,
-                }],
-                uniform_weight: self.uniform_weight,
-            },
-        )
-    }
-}
-
-/// What a ground command asks of the mission (the id travels beside it).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum GroundCommand {
-    /// The ground's verdict on the alert of `look` at `cell`.
-    Verdict {
-        /// The alert's look.
-        look: u64,
-        /// Its cell, checked against the look's.
-        cell: CellId,
-        /// The verdict.
-        verdict: Verdict,
-    },
-    /// Stop the search: hold (`home` false) or fly back to the start.
-    Stop {
-        /// Fly back to the start.
-        home: bool,
-    },
-    /// Replace the prior.
-    NewPrior(PriorUpdate),
+/// The prior over `grid` of a ground's new prior: refused when the bump's centre lies outside
+/// the area or a value is out of range ([`PriorUpdate::check`]).
+pub fn prior_from_update(update: &PriorUpdate, grid: &Grid) -> Result<Prior, PriorError> {
+    let area = CommandArea {
+        cells: u32::try_from(grid.len()).unwrap_or(u32::MAX),
+        width_m: grid.cols as f64 * grid.cell_w,
+        height_m: grid.rows as f64 * grid.cell_h,
+    };
+    update.check(Some(&area))?;
+    Prior::mixture(
+        grid,
+        &MixtureSpec {
+            components: vec![Gaussian2 {
+                mean_x: update.x_m,
+                mean_y: update.y_m,
+                sigma_x: update.sigma_m,
+                sigma_y: update.sigma_m,
+                rho: 0.0,
+                weight: 1.0,
+            }],
+            uniform_weight: update.uniform_weight,
+        },
+    )
 }
 
 /// Why a ground command was refused; the mission is unchanged.
@@ -153,7 +99,18 @@ pub enum CommandRefused {
     },
     /// The new prior cannot be built.
     #[error("new prior refused: {0}")]
-    BadPrior(String),
+    BadPrior(#[source] PriorError),
+}
+
+/// Why a new prior could not replace the old one.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum NewPriorError {
+    /// The prior itself.
+    #[error(transparent)]
+    Prior(#[from] PriorError),
+    /// The planner or its belief on the new prior.
+    #[error(transparent)]
+    Planner(#[from] PlannerError),
 }
 
 /// How an open alert stands.
@@ -305,6 +262,14 @@ pub enum ObservationError {
     /// The mission has already ended.
     #[error("the mission has ended ({0:?})")]
     Ended(MissionEnd),
+    /// A journaled new prior does not build on this mission.
+    #[error("journal record {record:?}: {source}")]
+    NewPrior {
+        /// The record.
+        record: LookRecord,
+        /// Why the prior did not build.
+        source: Box<NewPriorError>,
+    },
     /// A journal record does not follow from the state (a journal of another mission, or a
     /// planner that is not deterministic).
     #[error("journal record {record:?} does not follow: {why}")]
@@ -669,11 +634,11 @@ impl OnlineMission {
                         open: self.open_alerts().iter().map(|a| a.0.sequence).collect(),
                     });
                 };
-                if alert.cell != cell {
+                if alert.cell != cell as CellId {
                     return Err(CommandRefused::WrongCell {
                         look,
                         expected: alert.cell,
-                        got: cell,
+                        got: cell as CellId,
                     });
                 }
                 LookRecord::Verdict {
@@ -684,9 +649,7 @@ impl OnlineMission {
             }
             GroundCommand::Stop { home } => LookRecord::Stop { command: id, home },
             GroundCommand::NewPrior(prior) => {
-                prior
-                    .prior(&self.grid)
-                    .map_err(|e| CommandRefused::BadPrior(e.to_string()))?;
+                prior_from_update(&prior, &self.grid).map_err(CommandRefused::BadPrior)?;
                 LookRecord::NewPrior { command: id, prior }
             }
         }))
@@ -695,12 +658,9 @@ impl OnlineMission {
     /// Replaces the prior and combines it with every look's evidence so far (each look's
     /// factor of eq. `updateprob`, ruled-out cells at zero), then sets the planner up anew on
     /// the new map from where the drone is. A look already asked for is planned again.
-    fn new_prior(&mut self, update: &PriorUpdate) -> Result<(), String> {
-        let prior = update.prior(&self.grid).map_err(|e| e.to_string())?;
-        let mut belief = self
-            .kind
-            .belief(&self.grid, &prior, self.belief.sensor())
-            .map_err(|e| e.to_string())?;
+    fn new_prior(&mut self, update: &PriorUpdate) -> Result<(), NewPriorError> {
+        let prior = prior_from_update(update, &self.grid)?;
+        let mut belief = self.kind.belief(&self.grid, &prior, self.belief.sensor())?;
         for &(_, cell, evidence) in &self.evidence {
             match evidence {
                 Evidence::Nothing => belief.observe_nothing(cell),
@@ -708,10 +668,7 @@ impl OnlineMission {
                 Evidence::RuledOut => belief.reject_false_alarm(cell),
             };
         }
-        self.planner = self
-            .kind
-            .build(&self.grid, &belief, self.current)
-            .map_err(|e| e.to_string())?;
+        self.planner = self.kind.build(&self.grid, &belief, self.current)?;
         self.belief = belief;
         self.pending = None;
         Ok(())
@@ -765,7 +722,11 @@ impl OnlineMission {
                 if let Some(end) = self.end {
                     return Err(diverged(format!("the mission has ended ({end:?})")));
                 }
-                self.new_prior(&prior).map_err(diverged)?;
+                self.new_prior(&prior)
+                    .map_err(|source| ObservationError::NewPrior {
+                        record: *record,
+                        source: Box::new(source),
+                    })?;
                 self.commands.insert(command);
                 Ok(())
             }
@@ -1035,7 +996,7 @@ mod tests {
                 11,
                 &GroundCommand::Verdict {
                     look: 1,
-                    cell: a.cell,
+                    cell: a.cell as u32,
                     verdict: Verdict::Rejected,
                 },
             )
@@ -1052,7 +1013,7 @@ mod tests {
                 11,
                 &GroundCommand::Verdict {
                     look: 1,
-                    cell: a.cell,
+                    cell: a.cell as u32,
                     verdict: Verdict::Rejected
                 }
             ),
@@ -1071,7 +1032,7 @@ mod tests {
                 12,
                 &GroundCommand::Verdict {
                     look: 3,
-                    cell: c.cell,
+                    cell: c.cell as u32,
                     verdict: Verdict::Confirmed,
                 },
             )
@@ -1086,9 +1047,9 @@ mod tests {
     fn commands_that_do_not_fit_are_refused_with_the_reason() {
         let mut m = OnlineMission::new(spec(PlannerKind::gain_rate())).expect("set up");
         let a = m.pending().expect("look");
-        let verdict = |look, cell| GroundCommand::Verdict {
+        let verdict = |look, cell: CellId| GroundCommand::Verdict {
             look,
-            cell,
+            cell: cell as u32,
             verdict: Verdict::Confirmed,
         };
         assert_eq!(
@@ -1159,7 +1120,7 @@ mod tests {
             .expect("record");
         m.replay(&record).expect("applied");
         // The expected map: the new prior times e_d/(1−e_f) once per look at a cell.
-        let prior = update.prior(m.grid()).expect("prior");
+        let prior = prior_from_update(&update, m.grid()).expect("prior");
         let ratio = m.belief().sensor().miss_ratio();
         let mut w: Vec<f64> = prior.probabilities().to_vec();
         for &c in &seen {

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use thiserror::Error;
 
 /// Why a prior could not be built.
-#[derive(Debug, Error)]
+#[derive(Debug, Clone, PartialEq, Error)]
 pub enum PriorError {
     /// A value is not a finite non-negative number.
     #[error("{source_name}: value {value} at {location} is not a finite non-negative number")]
@@ -48,6 +48,9 @@ pub enum PriorError {
     /// A mixture parameter is out of range.
     #[error("invalid mixture: {0}")]
     BadMixture(String),
+    /// A new prior from the ground is out of range.
+    #[error(transparent)]
+    Update(#[from] messages::CommandError),
 }
 
 /// One bivariate Gaussian component in local metres.

@@ -432,7 +432,7 @@ fn choose_operating_point(args: OperatingPointArgs) -> Result<()> {
             seed: args.seed,
         };
         operating_point::write_into_card(&mut doc, chosen, &curve, &provenance)
-            .map_err(|reason| anyhow::anyhow!("{}: {reason}", args.card.display()))?;
+            .with_context(|| args.card.display().to_string())?;
         std::fs::write(&args.card, serde_json::to_string_pretty(&doc)? + "\n")
             .with_context(|| format!("writing {}", args.card.display()))?;
         eprintln!("wrote the operating point into {}", args.card.display());

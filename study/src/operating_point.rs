@@ -112,6 +112,11 @@ pub struct Provenance {
     pub seed: u64,
 }
 
+/// A card without the `planner` object the operating point is written into.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("the card has no `planner` object")]
+pub struct NoPlannerSection;
+
 /// Writes the chosen point into a card's JSON (keeping every other field as it was):
 /// `planner.threshold`, `planner.e_d`, `planner.e_f` — what the detector and the on-vehicle
 /// planner read — and `planner.operating_point` with the provenance and the whole curve.
@@ -120,11 +125,11 @@ pub fn write_into_card(
     chosen: &CurvePoint,
     curve: &[CurvePoint],
     provenance: &Provenance,
-) -> Result<(), String> {
+) -> Result<(), NoPlannerSection> {
     let planner = card
         .get_mut("planner")
         .and_then(Value::as_object_mut)
-        .ok_or("the card has no `planner` object")?;
+        .ok_or(NoPlannerSection)?;
     planner.insert("threshold".into(), json!(chosen.threshold));
     planner.insert("e_d".into(), json!(chosen.e_d));
     planner.insert("e_f".into(), json!(chosen.e_f));

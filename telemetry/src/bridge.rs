@@ -10,12 +10,12 @@
 //!   planner.
 
 use base64::Engine;
-use groundlink::wire::{AlertMsg, AlertState, CommandKind, CommandMsg, DetectionMsg, MapDelta};
+use groundlink::wire::{AlertMsg, AlertState, CommandMsg, DetectionMsg, MapDelta};
 use image::{ImageBuffer, Rgb, RgbImage};
-use messages::wire::{AlertCode, CommandCode};
+use messages::wire::AlertCode;
 use messages::{
-    AlertEvent, Command, FrameHeader, FrameRef, MapChange, PixelFormat, SnapshotHeader,
-    WIRE_VERSION,
+    AlertEvent, Command, CommandArea, CommandError, FrameHeader, FrameRef, GroundCommand,
+    MapChange, PixelFormat, SnapshotHeader,
 };
 use std::collections::{BTreeMap, VecDeque};
 use std::path::{Path, PathBuf};
@@ -474,117 +474,79 @@ pub struct CommandBounds {
     pub ttl_ms: u64,
 }
 
+impl CommandBounds {
+    /// The area part, as [`GroundCommand::check`] takes it.
+    pub fn area(&self) -> CommandArea {
+        CommandArea {
+            cells: self.cells,
+            width_m: self.width_m,
+            height_m: self.height_m,
+        }
+    }
+}
+
 /// Most a ground clock may run ahead of the vehicle's before a command counts as bad.
 pub const CLOCK_SKEW_MS: u64 = 5_000;
 
-/// Checks a ground command's form, ranges and age and turns it into the planner's wire
-/// command; the error is the reason sent back to the ground.
+/// Why telemetry refuses a ground command before the planner sees it; the reason goes back
+/// to the ground.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CommandRefusal {
+    /// Id 0 is reserved for commands that could not be read.
+    #[error("command id 0 is reserved")]
+    NoId,
+    /// Older than its time to live.
+    #[error("stale: issued {age_ms} ms ago, older than {ttl_ms} ms")]
+    Stale {
+        /// How long ago it was issued.
+        age_ms: u64,
+        /// The time to live.
+        ttl_ms: u64,
+    },
+    /// Issued further in the future than clocks may differ.
+    #[error("issued {ahead_ms} ms in the future: the ground station's clock is off")]
+    Future {
+        /// How far ahead of the vehicle's clock.
+        ahead_ms: u64,
+    },
+    /// The command itself does not hold up.
+    #[error(transparent)]
+    Bad(#[from] CommandError),
+}
+
+/// Checks a ground command's age, form and numbers (on this vehicle's grid) and turns it into
+/// the planner's wire command.
 pub fn check_command(
     c: &CommandMsg,
     bounds: &CommandBounds,
     now_ms: u64,
-) -> Result<Command, String> {
+) -> Result<Command, CommandRefusal> {
     if c.id == 0 {
-        return Err("command id 0 is reserved".into());
+        return Err(CommandRefusal::NoId);
     }
-    if now_ms.saturating_sub(c.issued_unix_ms) > bounds.ttl_ms {
-        return Err(format!(
-            "stale: issued {} ms ago, older than {} ms",
-            now_ms.saturating_sub(c.issued_unix_ms),
-            bounds.ttl_ms
-        ));
+    let age_ms = now_ms.saturating_sub(c.issued_unix_ms);
+    if age_ms > bounds.ttl_ms {
+        return Err(CommandRefusal::Stale {
+            age_ms,
+            ttl_ms: bounds.ttl_ms,
+        });
     }
     if c.issued_unix_ms > now_ms + CLOCK_SKEW_MS {
-        return Err(format!(
-            "issued {} ms in the future: the ground station's clock is off",
-            c.issued_unix_ms - now_ms
-        ));
+        return Err(CommandRefusal::Future {
+            ahead_ms: c.issued_unix_ms - now_ms,
+        });
     }
-    let mut out = Command {
-        id: c.id,
-        issued_unix_ms: c.issued_unix_ms,
-        version: WIRE_VERSION,
-        ..Command::default()
-    };
-    let alert_fields = |out: &mut Command| -> Result<(), String> {
-        let (Some(look), Some(cell)) = (c.look, c.cell) else {
-            return Err(format!("{:?} needs `look` and `cell`", c.kind));
-        };
-        if look == 0 {
-            return Err("`look` counts from 1".into());
-        }
-        if cell >= bounds.cells {
-            return Err(format!(
-                "cell {cell} is outside the grid of {} cells",
-                bounds.cells
-            ));
-        }
-        out.look = look;
-        out.cell = cell;
-        Ok(())
-    };
-    let no_extra = |what: &str| -> Result<(), String> {
-        if c.look.is_some() || c.cell.is_some() || c.prior.is_some() {
-            Err(format!("{what} takes no `look`, `cell` or `prior`"))
-        } else {
-            Ok(())
-        }
-    };
-    out.kind = match c.kind {
-        CommandKind::Confirm => {
-            alert_fields(&mut out)?;
-            CommandCode::Confirm
-        }
-        CommandKind::Reject => {
-            alert_fields(&mut out)?;
-            CommandCode::Reject
-        }
-        CommandKind::Abort => {
-            no_extra("abort")?;
-            CommandCode::Abort
-        }
-        CommandKind::ReturnHome => {
-            no_extra("return-home")?;
-            CommandCode::ReturnHome
-        }
-        CommandKind::NewPrior => {
-            let Some(p) = &c.prior else {
-                return Err("new-prior needs `prior`".into());
-            };
-            if c.look.is_some() || c.cell.is_some() {
-                return Err("new-prior takes no `look` or `cell`".into());
-            }
-            let inside =
-                (0.0..=bounds.width_m).contains(&p.x_m) && (0.0..=bounds.height_m).contains(&p.y_m);
-            if !inside {
-                return Err(format!(
-                    "prior centre ({}, {}) m lies outside the area of {} m × {} m",
-                    p.x_m, p.y_m, bounds.width_m, bounds.height_m
-                ));
-            }
-            if !(p.sigma_m.is_finite() && p.sigma_m > 0.0) {
-                return Err(format!("prior sigma_m must be positive, got {}", p.sigma_m));
-            }
-            if !(0.0..1.0).contains(&p.uniform_weight) {
-                return Err(format!(
-                    "prior uniform_weight must lie in [0, 1), got {}",
-                    p.uniform_weight
-                ));
-            }
-            out.prior_x_m = p.x_m;
-            out.prior_y_m = p.y_m;
-            out.prior_sigma_m = p.sigma_m;
-            out.prior_uniform_weight = p.uniform_weight;
-            CommandCode::NewPrior
-        }
-    } as u32;
-    Ok(out)
+    let command = GroundCommand::try_from(c)?;
+    command.check(Some(&bounds.area()))?;
+    Ok(Command::ground(c.id, c.issued_unix_ms, &command))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use groundlink::wire::PriorMsg;
+    use groundlink::wire::{CommandKind, PriorMsg};
+    use messages::WIRE_VERSION;
+    use messages::wire::CommandCode;
 
     #[test]
     fn the_mirror_follows_changes_and_its_deltas_rebuild_the_map() {
@@ -685,6 +647,7 @@ mod tests {
         assert!(
             check_command(&c, &bounds(), now)
                 .unwrap_err()
+                .to_string()
                 .contains("needs `look`")
         );
         c.look = Some(3);
@@ -692,20 +655,24 @@ mod tests {
         assert!(
             check_command(&c, &bounds(), now)
                 .unwrap_err()
+                .to_string()
                 .contains("outside the grid")
         );
         c.cell = Some(42);
         let ok = check_command(&c, &bounds(), now).expect("valid");
         assert_eq!((ok.id, ok.look, ok.cell), (9, 3, 42));
         assert_eq!(CommandCode::from_raw(ok.kind), Some(CommandCode::Confirm));
-        assert!(
-            check_command(&c, &bounds(), now + 61_000)
-                .unwrap_err()
-                .starts_with("stale")
-        );
+        assert!(matches!(
+            check_command(&c, &bounds(), now + 61_000),
+            Err(CommandRefusal::Stale {
+                age_ms: 61_000,
+                ttl_ms: 60_000
+            })
+        ));
         assert!(
             check_command(&c, &bounds(), now - 10_000)
                 .unwrap_err()
+                .to_string()
                 .contains("future")
         );
         let mut abort = command(CommandKind::Abort);
@@ -722,6 +689,7 @@ mod tests {
         assert!(
             check_command(&prior, &bounds(), now)
                 .unwrap_err()
+                .to_string()
                 .contains("outside the area")
         );
         prior.prior = Some(PriorMsg {
@@ -733,6 +701,7 @@ mod tests {
         assert!(
             check_command(&prior, &bounds(), now)
                 .unwrap_err()
+                .to_string()
                 .contains("sigma")
         );
         let mut zero = command(CommandKind::Abort);

@@ -20,22 +20,28 @@ use groundlink::wire::{
     CatchUp, CommandMsg, DetectionMsg, GridInfo, PoseMsg, ReplyMsg, ReplyOutcome, StatusMsg,
     WaypointMsg, ZENOH_WIRE_VERSION,
 };
-use messages::wire::{CommandCode, NO_CELL, ReplyCode};
+use messages::wire::{NO_CELL, ReplyCode};
 use messages::{
-    AlertEvent, Command, CommandReply, Detection, MapChange, MissionState, MissionStatus,
-    WIRE_VERSION, Waypoint,
+    AlertEvent, Command, CommandReply, Detection, FrameHeader, MapChange, MissionState,
+    MissionStatus, Waypoint,
 };
 use mission::grid::Grid;
-use mission::{MissionError, MissionFile};
+use mission::{MissionError, MissionFile, TelemetryConfig};
 use serde::Serialize;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
-use std::sync::atomic::Ordering;
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
-use transport::{FrameSample, Link, TransportError, live_nodes, stop_flag};
+use transport::{
+    Flow, FrameInbox, FrameSample, Inbox, Link, Outbox, SnapshotInbox, StageLoop, TransportError,
+    live_nodes, run_loop, stop_flag,
+};
+use zenoh::Session;
 use zenoh::Wait;
+use zenoh::liveliness::LivelinessToken;
+use zenoh::pubsub::{Publisher, Subscriber};
+use zenoh::query::Queryable;
 
 /// Why the telemetry stage stopped with an error.
 #[derive(Debug, thiserror::Error)]
@@ -131,28 +137,17 @@ const LIVENESS_EVERY: Duration = Duration::from_millis(250);
 /// How often a command the planner has not answered is handed over again.
 const RESEND_EVERY: Duration = Duration::from_millis(500);
 
+/// How long one sleep on the planner's output event lasts at most.
+const WAIT: Duration = Duration::from_millis(50);
+
 /// Runs the telemetry stage for the mission file at `mission_path` until asked to stop.
 pub fn run(mission_path: &Path) -> Result<(), StageError> {
     let mission = MissionFile::load(mission_path)?;
     let Some(cfg) = mission.telemetry.clone() else {
         return Err(StageError::NoTelemetry(mission_path.display().to_string()));
     };
-    let vehicle = mission.vehicle.clone();
-    let grid = mission.grid()?;
     let stop = stop_flag()?;
-    let link = Link::open(&vehicle, "telemetry")?;
-    // One wake-up: the planner's outputs (it publishes after every record). The rest is
-    // drained on each pass, with no listener of its own to fill up (see `inbox_unwoken`).
-    let alert_events = link.inbox::<AlertEvent>()?;
-    let frames = link.frame_inbox_unwoken()?;
-    let detections = link.inbox_unwoken::<Detection>()?;
-    let waypoints = link.inbox_unwoken::<Waypoint>()?;
-    let statuses = link.inbox_unwoken::<MissionStatus>()?;
-    let changes = link.inbox_unwoken::<MapChange>()?;
-    let replies = link.inbox_unwoken::<CommandReply>()?;
-    let snapshots = link.snapshot_inbox()?;
-    let commands_out = link.outbox::<Command>()?;
-
+    let link = Link::open(&mission.vehicle, "telemetry")?;
     let session = open_session(
         "peer",
         &cfg.listen,
@@ -160,54 +155,519 @@ pub fn run(mission_path: &Path) -> Result<(), StageError> {
         cfg.tls.as_ref(),
         cfg.access_control.as_deref(),
     )?;
-    let prefix = cfg.prefix.clone();
-    let publisher = |topic: Topic| {
-        session
-            .declare_publisher(key(&prefix, &vehicle, topic))
-            .congestion_control(topic.congestion_control())
-            .wait()
-            .map_err(zenoh_error(format!(
-                "declare the {} publisher",
-                topic.name()
-            )))
-    };
-    let pub_pose = publisher(Topic::Pose)?;
-    let pub_status = publisher(Topic::Status)?;
-    let pub_detection = publisher(Topic::Detection)?;
-    let pub_alert = publisher(Topic::Alert)?;
-    let pub_map = publisher(Topic::Map)?;
-    let pub_waypoint = publisher(Topic::Waypoint)?;
-    let pub_reply = publisher(Topic::Reply)?;
+    let mut stage = Telemetry::open(&mission, &cfg, &link, session)?;
+    run_loop(&mut stage, &stop)?;
+    Ok(())
+}
 
-    let (book, problems) = AlertBook::open(&vehicle, &mission.output.alerts())?;
-    for p in problems {
-        tracing::warn!("alert store: kept aside an unreadable alert: {p}");
+/// The vehicle's iceoryx2 ports: what telemetry reads, and the command port it writes.
+struct Ports {
+    /// The one wake-up: the planner's outputs (it publishes after every record). The rest
+    /// is drained on each pass, with no listener of its own to fill up (`inbox_unwoken`).
+    alert_events: Inbox<AlertEvent>,
+    frames: FrameInbox,
+    detections: Inbox<Detection>,
+    waypoints: Inbox<Waypoint>,
+    statuses: Inbox<MissionStatus>,
+    changes: Inbox<MapChange>,
+    replies: Inbox<CommandReply>,
+    snapshots: SnapshotInbox,
+    commands: Outbox<Command>,
+}
+
+impl Ports {
+    fn open(link: &Link) -> Result<Ports, TransportError> {
+        Ok(Ports {
+            alert_events: link.inbox::<AlertEvent>()?,
+            frames: link.frame_inbox_unwoken()?,
+            detections: link.inbox_unwoken::<Detection>()?,
+            waypoints: link.inbox_unwoken::<Waypoint>()?,
+            statuses: link.inbox_unwoken::<MissionStatus>()?,
+            changes: link.inbox_unwoken::<MapChange>()?,
+            replies: link.inbox_unwoken::<CommandReply>()?,
+            snapshots: link.snapshot_inbox()?,
+            commands: link.outbox::<Command>()?,
+        })
     }
-    let mut book = book;
-    let shared = Arc::new(Mutex::new(Shared {
-        vehicle: vehicle.clone(),
-        grid: grid_info(&grid, &mission),
-        mirror: MapMirror::new(unix_ms() * 1000),
-        status: None,
-        pose: None,
-        next: None,
-        alerts: book.open_alerts(),
-        stages: Vec::new(),
-    }));
+}
 
-    let state_key = key(&prefix, &vehicle, Topic::State);
-    let q_shared = shared.clone();
-    let q_key = state_key.clone();
-    let _queryable = session
+/// One zenoh publisher per topic the vehicle puts.
+struct Publishers {
+    pose: Publisher<'static>,
+    status: Publisher<'static>,
+    detection: Publisher<'static>,
+    alert: Publisher<'static>,
+    map: Publisher<'static>,
+    waypoint: Publisher<'static>,
+    reply: Publisher<'static>,
+}
+
+impl Publishers {
+    fn declare(session: &Session, prefix: &str, vehicle: &str) -> Result<Publishers, ZenohError> {
+        let publisher = |topic: Topic| {
+            session
+                .declare_publisher(key(prefix, vehicle, topic))
+                .congestion_control(topic.congestion_control())
+                .wait()
+                .map_err(zenoh_error(format!(
+                    "declare the {} publisher",
+                    topic.name()
+                )))
+        };
+        Ok(Publishers {
+            pose: publisher(Topic::Pose)?,
+            status: publisher(Topic::Status)?,
+            detection: publisher(Topic::Detection)?,
+            alert: publisher(Topic::Alert)?,
+            map: publisher(Topic::Map)?,
+            waypoint: publisher(Topic::Waypoint)?,
+            reply: publisher(Topic::Reply)?,
+        })
+    }
+}
+
+/// The frame in hand: kept in shared memory (no copy: copying every frame slowed the loop by
+/// about 0.7 ms a cell on 2 cores, even under SCHED_IDLE) until the next one comes, and
+/// copied into the [`FrameStore`] only if its detection has not come by then.
+#[derive(Default)]
+struct HeldFrame {
+    frame: Option<FrameSample>,
+    answered: bool,
+}
+
+/// The telemetry stage between turns of the transport's loop.
+struct Telemetry {
+    vehicle: String,
+    prefix: String,
+    grid: Grid,
+    ports: Ports,
+    session: Session,
+    publishers: Publishers,
+    shared: Arc<Mutex<Shared>>,
+    book: AlertBook,
+    bounds: CommandBounds,
+    command_rx: mpsc::Receiver<Vec<u8>>,
+    /// Commands handed to the planner and not answered yet, with when they were last sent.
+    forwarded: BTreeMap<u64, (Command, Instant)>,
+    store: FrameStore,
+    held: HeldFrame,
+    tokens: BTreeMap<String, LivelinessToken>,
+    map_every: Duration,
+    last_map: Instant,
+    last_liveness: Instant,
+    synced_at: Option<Instant>,
+    have_snapshot: bool,
+    searched: f64,
+    _queryable: Queryable<()>,
+    _commands_in: Subscriber<()>,
+}
+
+impl Telemetry {
+    /// Opens the ports, the publishers, the alert store, the catch-up queryable and the
+    /// command subscriber.
+    fn open(
+        mission: &MissionFile,
+        cfg: &TelemetryConfig,
+        link: &Link,
+        session: Session,
+    ) -> Result<Telemetry, StageError> {
+        let vehicle = mission.vehicle.clone();
+        let grid = mission.grid()?;
+        let ports = Ports::open(link)?;
+        let publishers = Publishers::declare(&session, &cfg.prefix, &vehicle)?;
+        let (book, problems) = AlertBook::open(&vehicle, &mission.output.alerts())?;
+        for p in problems {
+            tracing::warn!("alert store: kept aside an unreadable alert: {p}");
+        }
+        let shared = Arc::new(Mutex::new(Shared {
+            vehicle: vehicle.clone(),
+            grid: grid_info(&grid, mission),
+            mirror: MapMirror::new(unix_ms() * 1000),
+            status: None,
+            pose: None,
+            next: None,
+            alerts: book.open_alerts(),
+            stages: Vec::new(),
+        }));
+        let queryable = declare_catch_up(&session, &cfg.prefix, &vehicle, shared.clone())?;
+        let (command_tx, command_rx) = mpsc::channel::<Vec<u8>>();
+        let commands_in = session
+            .declare_subscriber(key(&cfg.prefix, &vehicle, Topic::Command))
+            .callback(move |sample| {
+                let _ = command_tx.send(sample.payload().to_bytes().into_owned());
+            })
+            .wait()
+            .map_err(zenoh_error("subscribe to commands"))?;
+        let bounds = CommandBounds {
+            cells: grid.len() as u32,
+            width_m: grid.cols as f64 * grid.cell_w,
+            height_m: grid.rows as f64 * grid.cell_h,
+            ttl_ms: (cfg.command_ttl_s * 1000.0) as u64,
+        };
+        let map_every = Duration::from_secs_f64(1.0 / cfg.map_rate_hz);
+        Ok(Telemetry {
+            vehicle,
+            prefix: cfg.prefix.clone(),
+            grid,
+            ports,
+            session,
+            publishers,
+            shared,
+            book,
+            bounds,
+            command_rx,
+            forwarded: BTreeMap::new(),
+            store: FrameStore::default(),
+            held: HeldFrame::default(),
+            tokens: BTreeMap::new(),
+            map_every,
+            last_map: Instant::now() - map_every,
+            last_liveness: Instant::now() - LIVENESS_EVERY,
+            synced_at: None,
+            have_snapshot: false,
+            searched: 0.0,
+            _queryable: queryable,
+            _commands_in: commands_in,
+        })
+    }
+
+    /// Runs `f` on the state the catch-up queryable answers from (a poisoned lock skips it:
+    /// the next message brings the state up to date).
+    fn with_shared(&self, f: impl FnOnce(&mut Shared)) {
+        if let Ok(mut s) = self.shared.lock() {
+            f(&mut s);
+        }
+    }
+
+    /// One pass over every port; `stopping` sends the map's last changes whatever the rate.
+    fn pass(&mut self, stopping: bool) -> Result<(), StageError> {
+        self.take_frames_and_detections()?;
+        self.take_waypoints()?;
+        self.take_map()?;
+        self.take_alerts()?;
+        self.take_statuses()?;
+        self.take_replies()?;
+        self.take_commands()?;
+        self.resend_commands()?;
+        self.publish_map(stopping);
+        self.update_liveliness()?;
+        Ok(())
+    }
+
+    /// Asks a (re)started planner for the whole state until its snapshot arrives.
+    fn sync_if_due(&mut self) -> Result<(), TransportError> {
+        if !self.have_snapshot && self.synced_at.is_none_or(|t| t.elapsed() >= RESEND_EVERY) {
+            self.ports.commands.send(Command::sync())?;
+            self.synced_at = Some(Instant::now());
+        }
+        Ok(())
+    }
+
+    /// Detections first: each names a frame published before it, so the frames received here
+    /// include every one of theirs. Publishes each frame's pose and each detection.
+    fn take_frames_and_detections(&mut self) -> Result<(), StageError> {
+        let mut pending = self.ports.detections.drain()?;
+        while self.ports.frames.has_frames()? {
+            if let Some(old) = self.held.frame.take() {
+                let sequence = old.user_header().sequence;
+                let (now, later) = pending
+                    .into_iter()
+                    .partition(|d: &Detection| d.frame_sequence == sequence);
+                pending = later;
+                for d in &now {
+                    self.publish_detection(d, Some(&old));
+                }
+                if now.is_empty() && !self.held.answered {
+                    self.store.keep(*old.user_header(), old.payload());
+                }
+            }
+            let Some(frame) = self.ports.frames.receive()? else {
+                break;
+            };
+            let pose = pose_msg(&self.vehicle, frame.user_header());
+            self.held = HeldFrame {
+                frame: Some(frame),
+                answered: false,
+            };
+            put(&self.publishers.pose, &pose);
+            self.with_shared(|s| s.pose = Some(pose));
+        }
+        for d in &pending {
+            let held = self.held.frame.take();
+            let in_hand = held
+                .as_ref()
+                .filter(|f| f.user_header().sequence == d.frame_sequence);
+            self.held.answered |= in_hand.is_some();
+            self.publish_detection(d, in_hand);
+            self.held.frame = held;
+        }
+        Ok(())
+    }
+
+    /// Publishes detection `d` (see [`on_detection`]).
+    fn publish_detection(&mut self, d: &Detection, in_hand: Option<&FrameSample>) {
+        on_detection(
+            d,
+            in_hand,
+            &self.store,
+            &self.vehicle,
+            &self.publishers.detection,
+            &mut self.book,
+        );
+    }
+
+    /// Publishes each next waypoint (none once the mission is over and the drone holds).
+    fn take_waypoints(&mut self) -> Result<(), TransportError> {
+        for w in self.ports.waypoints.drain()? {
+            if w.mission_over() && (w.x_m, w.y_m) == (w.from_x_m, w.from_y_m) {
+                self.with_shared(|s| s.next = None);
+                continue;
+            }
+            let msg = WaypointMsg {
+                vehicle: self.vehicle.clone(),
+                look: w.sequence,
+                cell: w.cell,
+                x_m: w.x_m,
+                y_m: w.y_m,
+                altitude_m: w.altitude_m,
+                lat_deg: finite(w.latitude_deg),
+                lon_deg: finite(w.longitude_deg),
+            };
+            put(&self.publishers.waypoint, &msg);
+            self.with_shared(|s| s.next = Some(msg));
+        }
+        Ok(())
+    }
+
+    /// Mirrors the planner's map: its latest snapshot, then its changes.
+    fn take_map(&mut self) -> Result<(), TransportError> {
+        if let Some((h, payload)) = self.ports.snapshots.latest()? {
+            let mut loaded = false;
+            self.with_shared(|s| match s.mirror.load_snapshot(&h, &payload) {
+                Ok(()) => loaded = true,
+                Err(e) => tracing::warn!("refused a map snapshot: {e}"),
+            });
+            self.have_snapshot |= loaded;
+            self.searched = h.searched;
+        }
+        for c in self.ports.changes.drain()? {
+            self.searched = c.searched;
+            self.with_shared(|s| s.mirror.apply_change(&c));
+        }
+        Ok(())
+    }
+
+    /// Records and publishes each alert event of the planner.
+    fn take_alerts(&mut self) -> Result<(), StageError> {
+        for e in self.ports.alert_events.drain()? {
+            let alert = self.book.planner_event(&e, self.place(e.cell))?;
+            // As with statuses: a catch-up answered in between already lists the alert.
+            let open = self.book.open_alerts();
+            self.with_shared(|s| s.alerts = open);
+            if let Some(alert) = alert {
+                put(&self.publishers.alert, &alert);
+            }
+        }
+        Ok(())
+    }
+
+    /// Where cell `cell`'s centre is, in local metres and WGS84.
+    fn place(&self, cell: u32) -> CellPlace {
+        let (x, y) = self.grid.centre((cell as usize).min(self.grid.len() - 1));
+        CellPlace {
+            x_m: x,
+            y_m: y,
+            lat_lon: self.grid.to_geo(x, y),
+        }
+    }
+
+    /// Publishes each status; a gap in the path asks the planner for the whole state.
+    fn take_statuses(&mut self) -> Result<(), TransportError> {
+        for st in self.ports.statuses.drain()? {
+            let Some(msg) = status_msg(&self.vehicle, &st) else {
+                tracing::warn!("refused a status with unknown state value {}", st.state);
+                continue;
+            };
+            // Kept before it is sent, so a catch-up answered in between is never older than
+            // a status the ground already has.
+            let have_snapshot = self.have_snapshot;
+            let mut gap = false;
+            self.with_shared(|s| {
+                s.status = Some(msg.clone());
+                gap = have_snapshot && !s.mirror.note_status(st.looks, st.cell);
+            });
+            if gap {
+                // Statuses were dropped: the path has a gap; ask for the whole state.
+                self.have_snapshot = false;
+                self.synced_at = None;
+            }
+            put(&self.publishers.status, &msg);
+        }
+        Ok(())
+    }
+
+    /// Passes the planner's answers to forwarded commands on to the ground.
+    fn take_replies(&mut self) -> Result<(), TransportError> {
+        for r in self.ports.replies.drain()? {
+            if self.forwarded.remove(&r.id).is_none() {
+                continue;
+            }
+            let outcome = match ReplyCode::from_raw(r.outcome) {
+                Some(ReplyCode::Applied) => ReplyOutcome::Applied,
+                Some(ReplyCode::Duplicate) => ReplyOutcome::Duplicate,
+                _ => ReplyOutcome::Refused,
+            };
+            let reason = Some(r.reason()).filter(|t| !t.is_empty());
+            self.reply(r.id, outcome, reason);
+        }
+        Ok(())
+    }
+
+    /// Puts a reply to command `id` for the ground.
+    fn reply(&self, id: u64, outcome: ReplyOutcome, reason: Option<String>) {
+        let msg = ReplyMsg {
+            vehicle: self.vehicle.clone(),
+            id,
+            outcome,
+            reason,
+        };
+        put(&self.publishers.reply, &msg);
+    }
+
+    /// Checks each command from the ground and hands the good ones to the planner; a bad one
+    /// is answered at once with the reason.
+    fn take_commands(&mut self) -> Result<(), TransportError> {
+        while let Ok(bytes) = self.command_rx.try_recv() {
+            let msg = match serde_json::from_slice::<CommandMsg>(&bytes) {
+                Ok(msg) => msg,
+                Err(e) => {
+                    let id = serde_json::from_slice::<serde_json::Value>(&bytes)
+                        .ok()
+                        .and_then(|v| v.get("id").and_then(serde_json::Value::as_u64))
+                        .unwrap_or(0);
+                    tracing::warn!("refused an unreadable command: {e}");
+                    let reason = format!("unreadable command: {e}");
+                    self.reply(id, ReplyOutcome::Refused, Some(reason));
+                    continue;
+                }
+            };
+            match check_command(&msg, &self.bounds, unix_ms()) {
+                Err(refusal) => {
+                    tracing::warn!("refused command {}: {refusal}", msg.id);
+                    self.reply(msg.id, ReplyOutcome::Refused, Some(refusal.to_string()));
+                }
+                Ok(c) => {
+                    self.ports.commands.send(c)?;
+                    self.forwarded.insert(c.id, (c, Instant::now()));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Hands unanswered commands to the planner again; drops those past their time to live.
+    fn resend_commands(&mut self) -> Result<(), TransportError> {
+        let ttl_ms = self.bounds.ttl_ms;
+        self.forwarded
+            .retain(|_, (c, _)| unix_ms().saturating_sub(c.issued_unix_ms) <= ttl_ms);
+        for (c, at) in self.forwarded.values_mut() {
+            if at.elapsed() >= RESEND_EVERY {
+                self.ports.commands.send(*c)?;
+                *at = Instant::now();
+            }
+        }
+        Ok(())
+    }
+
+    /// Puts the map's changes since the last put, at most `map_rate_hz` times a second
+    /// (always when `now`).
+    fn publish_map(&mut self, now: bool) {
+        if !(now || self.last_map.elapsed() >= self.map_every) {
+            return;
+        }
+        let (vehicle, searched) = (&self.vehicle, self.searched);
+        let delta = self
+            .shared
+            .lock()
+            .ok()
+            .and_then(|mut s| s.mirror.take_delta(vehicle, searched));
+        if let Some(d) = delta {
+            put(&self.publishers.map, &d);
+            self.last_map = Instant::now();
+        }
+    }
+
+    /// Declares a liveliness token per live stage of the vehicle, and undeclares the gone.
+    fn update_liveliness(&mut self) -> Result<(), StageError> {
+        if self.last_liveness.elapsed() < LIVENESS_EVERY {
+            return Ok(());
+        }
+        self.last_liveness = Instant::now();
+        let prefix_len = self.vehicle.len() + 1;
+        let alive: BTreeSet<String> = live_nodes(&self.vehicle)?
+            .into_iter()
+            .map(|n| n[prefix_len..].to_owned())
+            .collect();
+        self.tokens.retain(|stage, _| alive.contains(stage));
+        for stage in &alive {
+            if !self.tokens.contains_key(stage) {
+                let token = self
+                    .session
+                    .liveliness()
+                    .declare_token(alive_key(&self.prefix, &self.vehicle, stage))
+                    .wait()
+                    .map_err(zenoh_error(format!("declare the liveliness of {stage}")))?;
+                self.tokens.insert(stage.clone(), token);
+            }
+        }
+        self.with_shared(|s| s.stages = alive.into_iter().collect());
+        Ok(())
+    }
+}
+
+impl StageLoop for Telemetry {
+    type Error = StageError;
+
+    fn wait(&mut self, timeout: Duration) -> Result<(), TransportError> {
+        self.ports.alert_events.wait(timeout)
+    }
+
+    fn timeout(&self) -> Duration {
+        WAIT
+    }
+
+    fn turn(&mut self) -> Result<Flow, StageError> {
+        self.sync_if_due()?;
+        self.pass(false)?;
+        Ok(Flow::Continue)
+    }
+
+    /// One last pass, so what the planner published before launch stopped the stages (the
+    /// final status and map) still goes out.
+    fn on_stop(&mut self) -> Result<(), StageError> {
+        self.pass(true)
+    }
+}
+
+/// The catch-up queryable: answers a ground's query with the vehicle's whole state.
+fn declare_catch_up(
+    session: &Session,
+    prefix: &str,
+    vehicle: &str,
+    shared: Arc<Mutex<Shared>>,
+) -> Result<Queryable<()>, ZenohError> {
+    let state_key = key(prefix, vehicle, Topic::State);
+    let reply_key = state_key.clone();
+    session
         .declare_queryable(&state_key)
         .callback(move |query| {
-            let answer = q_shared
+            let answer = shared
                 .lock()
                 .ok()
                 .and_then(|s| s.catch_up())
                 .and_then(|c| serde_json::to_vec(&c).ok());
             let sent = match answer {
-                Some(bytes) => query.reply(&q_key, bytes).wait(),
+                Some(bytes) => query.reply(&reply_key, bytes).wait(),
                 None => query
                     .reply_err("no map yet: the planner has not sent one")
                     .wait(),
@@ -217,268 +677,22 @@ pub fn run(mission_path: &Path) -> Result<(), StageError> {
             }
         })
         .wait()
-        .map_err(zenoh_error("declare the catch-up queryable"))?;
+        .map_err(zenoh_error("declare the catch-up queryable"))
+}
 
-    let (cmd_tx, cmd_rx) = mpsc::channel::<Vec<u8>>();
-    let _commands_in = session
-        .declare_subscriber(key(&prefix, &vehicle, Topic::Command))
-        .callback(move |sample| {
-            let _ = cmd_tx.send(sample.payload().to_bytes().into_owned());
-        })
-        .wait()
-        .map_err(zenoh_error("subscribe to commands"))?;
-
-    let bounds = CommandBounds {
-        cells: grid.len() as u32,
-        width_m: grid.cols as f64 * grid.cell_w,
-        height_m: grid.rows as f64 * grid.cell_h,
-        ttl_ms: (cfg.command_ttl_s * 1000.0) as u64,
-    };
-    let map_every = Duration::from_secs_f64(1.0 / cfg.map_rate_hz);
-    let mut tokens: BTreeMap<String, zenoh::liveliness::LivelinessToken> = BTreeMap::new();
-    let mut forwarded: BTreeMap<u64, (Command, Instant)> = BTreeMap::new();
-    let mut store = FrameStore::default();
-    let mut held: Option<FrameSample> = None;
-    let mut held_answered = false;
-    let mut last_map = Instant::now() - map_every;
-    let mut last_liveness = Instant::now() - LIVENESS_EVERY;
-    let mut synced_at: Option<Instant> = None;
-    let mut have_snapshot = false;
-    let mut searched = 0.0;
-    let place = |cell: u32| {
-        let (x, y) = grid.centre((cell as usize).min(grid.len() - 1));
-        CellPlace {
-            x_m: x,
-            y_m: y,
-            lat_lon: grid.to_geo(x, y),
-        }
-    };
-    let reply = |id: u64, outcome: ReplyOutcome, reason: Option<String>| ReplyMsg {
-        vehicle: vehicle.clone(),
-        id,
-        outcome,
-        reason,
-    };
-
-    loop {
-        // Ask a (re)started planner for the whole state until its snapshot arrives.
-        if !have_snapshot && synced_at.is_none_or(|t| t.elapsed() >= RESEND_EVERY) {
-            commands_out.send(Command {
-                kind: CommandCode::Sync as u32,
-                version: WIRE_VERSION,
-                ..Command::default()
-            })?;
-            synced_at = Some(Instant::now());
-        }
-        alert_events.wait(Duration::from_millis(50))?;
-
-        // Detections first: each names a frame published before it, so the frames received
-        // below include every one of theirs. The frame in hand stays in shared memory (no
-        // copy: copying every frame slowed the loop by about 0.7 ms a cell on 2 cores, even
-        // under SCHED_IDLE) until the next one comes; it is copied into `store` only if its
-        // detection has not come by then.
-        let mut pending = detections.drain()?;
-        while frames.has_frames()? {
-            if let Some(old) = held.take() {
-                let sequence = old.user_header().sequence;
-                let (now, later) = pending
-                    .into_iter()
-                    .partition(|d: &Detection| d.frame_sequence == sequence);
-                pending = later;
-                for d in &now {
-                    on_detection(d, Some(&old), &store, &vehicle, &pub_detection, &mut book);
-                }
-                if now.is_empty() && !held_answered {
-                    store.keep(*old.user_header(), old.payload());
-                }
-            }
-            let Some(frame) = frames.receive()? else {
-                break;
-            };
-            let h = *frame.user_header();
-            held = Some(frame);
-            held_answered = false;
-            let pose = PoseMsg {
-                vehicle: vehicle.clone(),
-                frame_sequence: h.sequence,
-                look: h.waypoint_sequence,
-                cell: h.cell,
-                x_m: h.x_m,
-                y_m: h.y_m,
-                altitude_m: h.altitude_m,
-                lat_deg: finite(h.latitude_deg),
-                lon_deg: finite(h.longitude_deg),
-                capture_unix_ns: h.timestamp_ns,
-            };
-            put(&pub_pose, &pose);
-            if let Ok(mut s) = shared.lock() {
-                s.pose = Some(pose);
-            }
-        }
-        for d in &pending {
-            let in_hand = held
-                .as_ref()
-                .filter(|f| f.user_header().sequence == d.frame_sequence);
-            held_answered |= in_hand.is_some();
-            on_detection(d, in_hand, &store, &vehicle, &pub_detection, &mut book);
-        }
-        for w in waypoints.drain()? {
-            if w.mission_over() && (w.x_m, w.y_m) == (w.from_x_m, w.from_y_m) {
-                // The mission is over and the drone holds where it is: nothing is next.
-                if let Ok(mut s) = shared.lock() {
-                    s.next = None;
-                }
-                continue;
-            }
-            let msg = WaypointMsg {
-                vehicle: vehicle.clone(),
-                look: w.sequence,
-                cell: w.cell,
-                x_m: w.x_m,
-                y_m: w.y_m,
-                altitude_m: w.altitude_m,
-                lat_deg: finite(w.latitude_deg),
-                lon_deg: finite(w.longitude_deg),
-            };
-            put(&pub_waypoint, &msg);
-            if let Ok(mut s) = shared.lock() {
-                s.next = Some(msg);
-            }
-        }
-        if let Some((h, payload)) = snapshots.latest()? {
-            if let Ok(mut s) = shared.lock() {
-                match s.mirror.load_snapshot(&h, &payload) {
-                    Ok(()) => have_snapshot = true,
-                    Err(e) => tracing::warn!("refused a map snapshot: {e}"),
-                }
-            }
-            searched = h.searched;
-        }
-        for c in changes.drain()? {
-            searched = c.searched;
-            if let Ok(mut s) = shared.lock() {
-                s.mirror.apply_change(&c);
-            }
-        }
-        for e in alert_events.drain()? {
-            let alert = book.planner_event(&e, place(e.cell))?;
-            // As with statuses: a catch-up answered in between already lists the alert.
-            if let Ok(mut s) = shared.lock() {
-                s.alerts = book.open_alerts();
-            }
-            if let Some(alert) = alert {
-                put(&pub_alert, &alert);
-            }
-        }
-        for st in statuses.drain()? {
-            let Some(msg) = status_msg(&vehicle, &st) else {
-                tracing::warn!("refused a status with unknown state value {}", st.state);
-                continue;
-            };
-            // Kept before it is sent, so a catch-up answered in between is never older than
-            // a status the ground already has.
-            if let Ok(mut s) = shared.lock() {
-                s.status = Some(msg.clone());
-                if have_snapshot && !s.mirror.note_status(st.looks, st.cell) {
-                    // Statuses were dropped: the path has a gap; ask for the whole state.
-                    have_snapshot = false;
-                    synced_at = None;
-                }
-            }
-            put(&pub_status, &msg);
-        }
-        for r in replies.drain()? {
-            if forwarded.remove(&r.id).is_none() {
-                continue;
-            }
-            let outcome = match ReplyCode::from_raw(r.outcome) {
-                Some(ReplyCode::Applied) => ReplyOutcome::Applied,
-                Some(ReplyCode::Duplicate) => ReplyOutcome::Duplicate,
-                _ => ReplyOutcome::Refused,
-            };
-            let reason = Some(r.reason()).filter(|t| !t.is_empty());
-            put(&pub_reply, &reply(r.id, outcome, reason));
-        }
-        while let Ok(bytes) = cmd_rx.try_recv() {
-            match serde_json::from_slice::<CommandMsg>(&bytes) {
-                Err(e) => {
-                    let id = serde_json::from_slice::<serde_json::Value>(&bytes)
-                        .ok()
-                        .and_then(|v| v.get("id").and_then(serde_json::Value::as_u64))
-                        .unwrap_or(0);
-                    tracing::warn!("refused an unreadable command: {e}");
-                    put(
-                        &pub_reply,
-                        &reply(
-                            id,
-                            ReplyOutcome::Refused,
-                            Some(format!("unreadable command: {e}")),
-                        ),
-                    );
-                }
-                Ok(msg) => match check_command(&msg, &bounds, unix_ms()) {
-                    Err(reason) => {
-                        tracing::warn!("refused command {}: {reason}", msg.id);
-                        put(
-                            &pub_reply,
-                            &reply(msg.id, ReplyOutcome::Refused, Some(reason)),
-                        );
-                    }
-                    Ok(c) => {
-                        commands_out.send(c)?;
-                        forwarded.insert(c.id, (c, Instant::now()));
-                    }
-                },
-            }
-        }
-        let ttl = Duration::from_millis(bounds.ttl_ms);
-        forwarded.retain(|_, (c, _)| {
-            unix_ms().saturating_sub(c.issued_unix_ms) <= ttl.as_millis() as u64
-        });
-        for (c, at) in forwarded.values_mut() {
-            if at.elapsed() >= RESEND_EVERY {
-                commands_out.send(*c)?;
-                *at = Instant::now();
-            }
-        }
-        let stopping = stop.load(Ordering::SeqCst);
-        if stopping || last_map.elapsed() >= map_every {
-            let delta = shared
-                .lock()
-                .ok()
-                .and_then(|mut s| s.mirror.take_delta(&vehicle, searched));
-            if let Some(d) = delta {
-                put(&pub_map, &d);
-                last_map = Instant::now();
-            }
-        }
-        if last_liveness.elapsed() >= LIVENESS_EVERY {
-            last_liveness = Instant::now();
-            let prefix_len = vehicle.len() + 1;
-            let alive: BTreeSet<String> = live_nodes(&vehicle)?
-                .into_iter()
-                .map(|n| n[prefix_len..].to_owned())
-                .collect();
-            tokens.retain(|stage, _| alive.contains(stage));
-            for stage in &alive {
-                if !tokens.contains_key(stage) {
-                    let token = session
-                        .liveliness()
-                        .declare_token(alive_key(&prefix, &vehicle, stage))
-                        .wait()
-                        .map_err(zenoh_error(format!("declare the liveliness of {stage}")))?;
-                    tokens.insert(stage.clone(), token);
-                }
-            }
-            if let Ok(mut s) = shared.lock() {
-                s.stages = alive.into_iter().collect();
-            }
-        }
-        // Checked after a pass, so what the planner published before launch stopped the
-        // stages (the final status and map) still goes out.
-        if stopping {
-            return Ok(());
-        }
+/// The pose message of a frame's header.
+fn pose_msg(vehicle: &str, h: &FrameHeader) -> PoseMsg {
+    PoseMsg {
+        vehicle: vehicle.to_owned(),
+        frame_sequence: h.sequence,
+        look: h.waypoint_sequence,
+        cell: h.cell,
+        x_m: h.x_m,
+        y_m: h.y_m,
+        altitude_m: h.altitude_m,
+        lat_deg: finite(h.latitude_deg),
+        lon_deg: finite(h.longitude_deg),
+        capture_unix_ns: h.timestamp_ns,
     }
 }
 

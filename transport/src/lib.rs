@@ -15,8 +15,10 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 pub mod logging;
+pub mod stage_loop;
 
 pub use logging::init_logging;
+pub use stage_loop::{Ended, Flow, StageLoop, run_loop};
 
 use messages::{
     AlertEvent, Command, CommandReply, Detection, FrameHeader, MapChange, MissionStatus,

@@ -40,7 +40,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 /// Why a planner or its belief cannot be set up.
-#[derive(Debug, Error, PartialEq)]
+#[derive(Debug, Clone, Error, PartialEq)]
 pub enum PlannerError {
     /// The window W of the windowing planner is 0 or exceeds the number of cells M.
     #[error("window W = {w} must lie in 1..={cells} (the grid's M = {cells} cells)")]
