@@ -27,7 +27,9 @@ Usage (from the repository root; the two seeds run side by side, one thread each
     training/.venv/bin/python training/detect.py reference              # only the reference file again
 Writes training/logs/sar_detect.json (every seed), training/logs/sar_detect.log (console),
 models/sar_detect.onnx, models/sar_detect.json, training/logs/sar_detect_reference.json.
-Weights of every seed are kept in training/cache/ (git-ignored) until export.
+Weights of every seed are kept in training/cache/ (git-ignored) until export. Training saves a checkpoint
+after every epoch (training/cache/sar_detect_seed<N>.ckpt, RNG states included); the same train command
+started again resumes from it, so a run cut off by the end of a session loses at most one epoch.
 """
 
 from __future__ import annotations
@@ -533,7 +535,21 @@ def train_one(seed: int, epochs: int, bs: int, crop: int, log, limit: int = 0, b
     )
     o = crop // STRIDE
     epoch_seconds = []
-    for ep in range(epochs):
+    ckpt = CACHE / f"{RUN}_seed{seed}.ckpt"
+    config = dict(epochs=epochs, bs=bs, crop=crop, limit=limit, bf16=bf16)
+    start = 0
+    if ckpt.exists():
+        state = torch.load(ckpt, weights_only=False)
+        if state["config"] != config:
+            sys.exit(f"{ckpt}: a checkpoint of another run ({state['config']}, asked {config}); delete it to start afresh")
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["opt"])
+        sched.load_state_dict(state["sched"])
+        rng.bit_generator.state = state["rng"]
+        torch.set_rng_state(state["torch_rng"])
+        start, epoch_seconds = state["epoch"], state["epoch_seconds"]
+        log(f"  seed {seed}: resumed from {ckpt.name} after epoch {start}/{epochs}")
+    for ep in range(start, epochs):
         model.train()
         t0, c0 = time.time(), time.process_time()
         perm = rng.permutation(len(x))
@@ -571,6 +587,11 @@ def train_one(seed: int, epochs: int, bs: int, crop: int, log, limit: int = 0, b
         s = sums / steps
         log(f"  seed {seed} epoch {ep + 1}/{epochs} loss hm {s[0]:.4f} size {s[1]:.4f} offset {s[2]:.4f} "
             f"({dt:.0f} s wall, {dc:.0f} s CPU)")
+        CACHE.mkdir(parents=True, exist_ok=True)
+        torch.save(dict(config=config, model=model.state_dict(), opt=opt.state_dict(), sched=sched.state_dict(),
+                        rng=rng.bit_generator.state, torch_rng=torch.get_rng_state(), epoch=ep + 1,
+                        epoch_seconds=epoch_seconds), ckpt.with_suffix(".tmp"))
+        ckpt.with_suffix(".tmp").replace(ckpt)  # a kill mid-save leaves the previous epoch's checkpoint
     return model.to(memory_format=torch.contiguous_format).eval(), epoch_seconds
 
 
@@ -674,6 +695,7 @@ def cmd_train(args):
     model, epoch_seconds = train_one(args.seed, args.epochs, args.batch, args.crop, log, args.limit, args.bf16)
     CACHE.mkdir(parents=True, exist_ok=True)
     torch.save(model.state_dict(), CACHE / f"{RUN}_seed{args.seed}.pt")
+    (CACHE / f"{RUN}_seed{args.seed}.ckpt").unlink(missing_ok=True)
     secs = time.time() - ts
     xv, lv, nv = load_split("val")
     t0 = time.time()
