@@ -3,7 +3,7 @@
 mod common;
 
 use camera::{Camera, node};
-use common::{TARGET_CELL, TempDir, mission, sim_world, waypoint};
+use common::{TARGET_CELL, TempDir, mission, sim_gray, sim_world, waypoint};
 use iceoryx2::prelude::*;
 use messages::wire::WAYPOINT_MISSION_OVER;
 use messages::{FrameHeader, FrameRef, PixelFormat, Waypoint};
@@ -52,7 +52,10 @@ fn a_waypoint_in_gives_a_matching_frame_out_and_the_stage_stops_cleanly() {
     let m = mission(
         &dir,
         &vehicle,
-        "source = \"sim\"\nwidth = 8\nheight = 6\nformat = \"gray8\"\ncamera_id = 2",
+        testkit::mission::Camera {
+            camera_id: Some(2),
+            ..sim_gray()
+        },
         5,
     );
     let camera = Camera::from_mission(&m).expect("camera");

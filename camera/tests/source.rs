@@ -4,14 +4,14 @@ mod common;
 
 use camera::source::{FrameSet, OutputSpec};
 use camera::{Camera, CameraError};
-use common::{CELLS, TARGET_CELL, TempDir, gray_png, mission, rgb_png, sim_world, waypoint};
+use common::{
+    CELLS, TARGET_CELL, TempDir, camera, gray_png, mission, rgb_png, sim_gray, sim_world, waypoint,
+};
 use messages::{FrameRef, PixelFormat, WIRE_VERSION};
 use std::collections::BTreeSet;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
-
-const SIM_GRAY: &str = "source = \"sim\"\nwidth = 8\nheight = 6\nformat = \"gray8\"";
 
 /// Captures `w` into a fresh buffer and returns the header and the bytes.
 fn shoot(cam: &mut Camera, w: &messages::Waypoint) -> (messages::FrameHeader, Vec<u8>) {
@@ -24,7 +24,7 @@ fn shoot(cam: &mut Camera, w: &messages::Waypoint) -> (messages::FrameHeader, Ve
 fn same_cell_visit_and_seed_give_the_same_bytes_and_other_visits_differ() {
     let dir = TempDir::new("repro");
     sim_world(&dir);
-    let m = mission(&dir, "t", SIM_GRAY, 42);
+    let m = mission(&dir, "t", sim_gray(), 42);
     let mut first = Camera::from_mission(&m).expect("camera");
     // A second camera from the same file is the camera after a restart.
     let mut restarted = Camera::from_mission(&m).expect("camera");
@@ -40,7 +40,7 @@ fn same_cell_visit_and_seed_give_the_same_bytes_and_other_visits_differ() {
     }
     assert!(frames.len() > 1, "16 visits all showed one frame");
     // Another seed shows other frames for at least one visit.
-    let mut other = Camera::from_mission(&mission(&dir, "t", SIM_GRAY, 43)).expect("camera");
+    let mut other = Camera::from_mission(&mission(&dir, "t", sim_gray(), 43)).expect("camera");
     let differs = (0..16).any(|visit| {
         let w = waypoint(1, 5, visit);
         shoot(&mut first, &w).1 != shoot(&mut other, &w).1
@@ -52,7 +52,7 @@ fn same_cell_visit_and_seed_give_the_same_bytes_and_other_visits_differ() {
 fn target_cell_shows_target_frames_and_others_empty_ground() {
     let dir = TempDir::new("target");
     sim_world(&dir);
-    let mut cam = Camera::from_mission(&mission(&dir, "t", SIM_GRAY, 1)).expect("camera");
+    let mut cam = Camera::from_mission(&mission(&dir, "t", sim_gray(), 1)).expect("camera");
     for cell in 0..CELLS {
         for visit in 0..3 {
             let (h, bytes) = shoot(&mut cam, &waypoint(1, cell, visit));
@@ -80,7 +80,7 @@ fn header_carries_the_waypoint_pose_and_times() {
     let before = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .expect("clock");
-    let mut cam = Camera::from_mission(&mission(&dir, "t", SIM_GRAY, 1)).expect("camera");
+    let mut cam = Camera::from_mission(&mission(&dir, "t", sim_gray(), 1)).expect("camera");
     let w = waypoint(9, 4, 0);
     let (h, _) = shoot(&mut cam, &w);
     let (h2, _) = shoot(&mut cam, &w);
@@ -105,11 +105,14 @@ fn rgb_output_is_resized_with_the_right_header_stride_and_length() {
     let m = mission(
         &dir,
         "t",
-        "source = \"sim\"\nwidth = 20\nheight = 10\nformat = \"rgb8\"\ncamera_id = 3",
+        testkit::mission::Camera {
+            camera_id: Some(3),
+            ..camera("sim", 20, 10, "rgb8")
+        },
         1,
     );
     for sub in ["target", "empty"] {
-        rgb_png(&dir.0.join(sub), "a.png", 8, 6, [200, 100, 50]);
+        rgb_png(&dir.join(sub), "a.png", 8, 6, [200, 100, 50]);
     }
     let mut cam = Camera::from_mission(&m).expect("camera");
     assert_eq!(cam.frame_bytes(), 20 * 10 * 3);
@@ -182,14 +185,9 @@ fn non_images_are_skipped_and_an_unreadable_image_is_named() {
 #[test]
 fn folder_source_replays_in_name_order_and_wraps() {
     let dir = TempDir::new("folder");
-    let m = mission(
-        &dir,
-        "t",
-        "source = \"folder\"\nwidth = 4\nheight = 4\nformat = \"gray8\"",
-        0,
-    );
+    let m = mission(&dir, "t", camera("folder", 4, 4, "gray8"), 0);
     for (name, v) in [("c.png", 30), ("a.png", 10), ("b.png", 20)] {
-        gray_png(&dir.0.join("folder"), name, 4, 4, v);
+        gray_png(&dir.join("folder"), name, 4, 4, v);
     }
     let mut cam = Camera::from_mission(&m).expect("camera");
     let shown: Vec<u8> = [1, 2, 3, 4, 4, 5]
@@ -203,7 +201,7 @@ fn folder_source_replays_in_name_order_and_wraps() {
 fn a_wrong_buffer_or_bad_waypoint_is_refused() {
     let dir = TempDir::new("refuse");
     sim_world(&dir);
-    let mut cam = Camera::from_mission(&mission(&dir, "t", SIM_GRAY, 1)).expect("camera");
+    let mut cam = Camera::from_mission(&mission(&dir, "t", sim_gray(), 1)).expect("camera");
     let mut short = vec![0u8; cam.frame_bytes() - 1];
     let e = cam
         .capture(&waypoint(1, 0, 0), &mut short)
@@ -238,8 +236,11 @@ fn sim_waits_the_scaled_flight_time_and_stops_on_request() {
     let dir = TempDir::new("time");
     sim_world(&dir);
     // 5 s of flight and 1 s of hover at 100 times real time: 60 ms.
-    let scaled = format!("{SIM_GRAY}\ntime_scale = 100.0");
-    let mut cam = Camera::from_mission(&mission(&dir, "t", &scaled, 1)).expect("camera");
+    let scaled = testkit::mission::Camera {
+        time_scale: Some(100.0),
+        ..sim_gray()
+    };
+    let mut cam = Camera::from_mission(&mission(&dir, "t", scaled, 1)).expect("camera");
     let t = Instant::now();
     shoot(&mut cam, &waypoint(1, 0, 0));
     let flown = t.elapsed();
@@ -252,8 +253,11 @@ fn sim_waits_the_scaled_flight_time_and_stops_on_request() {
     );
 
     // In real time the flight takes 6 s; a stop request ends it at once.
-    let real = format!("{SIM_GRAY}\ntime_scale = 1.0");
-    let mut cam = Camera::from_mission(&mission(&dir, "t", &real, 1)).expect("camera");
+    let real = testkit::mission::Camera {
+        time_scale: Some(1.0),
+        ..sim_gray()
+    };
+    let mut cam = Camera::from_mission(&mission(&dir, "t", real, 1)).expect("camera");
     let stop = Arc::new(AtomicBool::new(false));
     cam.set_stop_flag(stop.clone());
     let setter = std::thread::spawn(move || {

@@ -2,7 +2,7 @@
 
 mod common;
 
-use common::{TARGET_CELL, TempDir, mission, sim_world, waypoint};
+use common::{TARGET_CELL, TempDir, mission, sim_gray, sim_world, waypoint};
 use messages::Waypoint;
 use std::io::Read;
 use std::process::{Command, Stdio};
@@ -14,15 +14,10 @@ fn the_binary_answers_a_waypoint_and_exits_cleanly_on_sigterm() {
     let vehicle = format!("camstage{}", std::process::id());
     let dir = TempDir::new("stage");
     sim_world(&dir);
-    mission(
-        &dir,
-        &vehicle,
-        "source = \"sim\"\nwidth = 8\nheight = 6\nformat = \"gray8\"",
-        0,
-    );
+    mission(&dir, &vehicle, sim_gray(), 0);
     let mut child = Command::new(env!("CARGO_BIN_EXE_camera-stage"))
         .arg("--mission")
-        .arg(dir.0.join("mission.toml"))
+        .arg(dir.join("mission.toml"))
         .stderr(Stdio::piped())
         .spawn()
         .expect("start camera-stage");
@@ -41,11 +36,7 @@ fn the_binary_answers_a_waypoint_and_exits_cleanly_on_sigterm() {
         }
         got
     };
-    let status = Command::new("kill")
-        .args(["-TERM", &child.id().to_string()])
-        .status()
-        .expect("run kill");
-    assert!(status.success());
+    testkit::signal(child.id(), testkit::Signal::SIGTERM).expect("SIGTERM to camera-stage");
     let exit = child.wait().expect("wait for camera-stage");
     let mut log = String::new();
     if let Some(mut e) = child.stderr.take() {

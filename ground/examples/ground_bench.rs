@@ -24,6 +24,8 @@ use messages::{
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command as Process, Stdio};
 use std::time::{Duration, Instant};
+use testkit::mission::{Area, Camera, Mission, Stage as StageTable, Telemetry, Tls};
+use testkit::{Signal, TempDir};
 use transport::Link;
 
 const PREFIX: &str = "bench";
@@ -33,7 +35,7 @@ struct Stage(Child);
 impl Drop for Stage {
     fn drop(&mut self) {
         // SIGTERM first so the stage removes its iceoryx2 node, then make sure.
-        unsafe { libc::kill(self.0.id() as i32, libc::SIGTERM) };
+        let _ = testkit::signal(self.0.id(), Signal::SIGTERM);
         let t = Instant::now();
         while t.elapsed() < Duration::from_secs(3) {
             if let Ok(Some(_)) = self.0.try_wait() {
@@ -53,73 +55,28 @@ fn repo() -> PathBuf {
         .unwrap_or_default()
 }
 
-fn free_port() -> anyhow::Result<u16> {
-    Ok(std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port())
-}
-
 /// Writes a mission over `area_m` (the default mission's thermal camera at 60 m) with a
 /// telemetry section; returns its file and its grid's cells.
 fn write_mission(
     dir: &Path,
     vehicle: &str,
     area_m: (f64, f64),
-    telemetry: &str,
+    telemetry: Telemetry,
 ) -> anyhow::Result<(PathBuf, usize)> {
     let repo = repo();
-    let text = format!(
-        r#"vehicle = "{vehicle}"
-[area]
-width_m = {w}
-height_m = {h}
-altitude_m = 60.0
-fov_x_deg = 32.7
-fov_y_deg = 26.4
-overlap_x = 0.1
-overlap_y = 0.1
-origin_lat_deg = 42.3868
-origin_lon_deg = -72.5301
-[prior]
-kind = "uniform"
-[world]
-target_x_m = 10.0
-target_y_m = 10.0
-[camera]
-source = "sim"
-target_frames = "{repo}/data-sample/sar_frames_val/person"
-empty_frames = "{repo}/data-sample/sar_frames_val/none"
-width = 640
-height = 512
-format = "gray8"
-[detector]
-model = "{repo}/models/sar.onnx"
-[planner]
-kind = "gain-rate"
-speed_mps = 20.0
-hover_s = 3.0
-false_alarm_delay_s = 60.0
-time_limit_s = 200000.0
-energy_budget_j = 5.0e7
-[output]
-dir = "{out}"
-{telemetry}
-[stages.camera]
-command = "camera-stage"
-[stages.detector]
-command = "detector-stage"
-[stages.planner]
-command = "planner-stage"
-[stages.telemetry]
-command = "telemetry-stage"
-"#,
-        w = area_m.0,
-        h = area_m.1,
-        repo = repo.display(),
-        out = dir.join("out").display(),
-    );
+    let frames = repo.join("data-sample/sar_frames_val");
+    let mut m = Mission::new(vehicle);
+    m.area = Area::thermal(area_m.0, area_m.1);
+    m.world.target_x_m = 10.0;
+    m.world.target_y_m = 10.0;
+    m.camera = Camera::sim(frames.join("person"), frames.join("none"));
+    m.detector.model = repo.join("models/sar.onnx");
+    m.planner.time_limit_s = 200_000.0;
+    m.output_dir = dir.join("out");
+    m.telemetry = Some(telemetry);
+    m.set_stage(StageTable::new("telemetry", "telemetry-stage"));
     let path = dir.join(format!("{vehicle}.toml"));
-    std::fs::write(&path, text)?;
+    m.write(&path)?;
     let mission = mission::MissionFile::load(&path)?;
     let cells = mission.grid()?.len();
     Ok((path, cells))
@@ -137,29 +94,27 @@ struct Rig {
     ground: GroundLink,
     vehicle: String,
     cells: usize,
+    // Removed after the stage above has stopped.
+    _dir: TempDir,
 }
 
 impl Rig {
     fn start(name: &str, area_m: (f64, f64), tls: Option<&Path>) -> anyhow::Result<Rig> {
         let vehicle = format!("{name}{}", std::process::id());
-        let dir = std::env::temp_dir().join(format!("ground-bench-{vehicle}"));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir)?;
-        let port = free_port()?;
-        let (scheme, tls_lines) = match tls {
-            Some(certs) => (
-                "tls",
-                format!(
-                    "tls = {{ root_ca = \"{0}/ca.pem\", cert = \"{0}/vehicle.pem\", key = \"{0}/vehicle.key\" }}",
-                    certs.display()
-                ),
-            ),
-            None => ("tcp", String::new()),
+        let dir = TempDir::new(&format!("ground-bench-{vehicle}"));
+        let port = testkit::free_port();
+        let scheme = if tls.is_some() { "tls" } else { "tcp" };
+        let telemetry = Telemetry {
+            prefix: Some(PREFIX.into()),
+            listen: vec![format!("{scheme}/127.0.0.1:{port}")],
+            map_rate_hz: Some(20.0),
+            tls: tls.map(|certs| Tls {
+                root_ca: certs.join("ca.pem"),
+                cert: certs.join("vehicle.pem"),
+                key: certs.join("vehicle.key"),
+            }),
         };
-        let telemetry = format!(
-            "[telemetry]\nprefix = \"{PREFIX}\"\nlisten = [\"{scheme}/127.0.0.1:{port}\"]\nmap_rate_hz = 20.0\n{tls_lines}\n"
-        );
-        let (mission, cells) = write_mission(&dir, &vehicle, area_m, &telemetry)?;
+        let (mission, cells) = write_mission(dir.path(), &vehicle, area_m, telemetry)?;
         let bin = repo().join("target/release/telemetry-stage");
         if !bin.is_file() {
             bail!(
@@ -194,6 +149,7 @@ impl Rig {
             ground,
             vehicle,
             cells,
+            _dir: dir,
         })
     }
 }
@@ -363,10 +319,8 @@ fn fly_default(with_telemetry: bool, run: usize) -> anyhow::Result<(f64, f64, f6
     let repo = repo();
     let text = std::fs::read_to_string(repo.join("missions/default.toml"))?;
     let vehicle = format!("bl{}{}{run}", std::process::id(), u8::from(with_telemetry));
-    let dir = std::env::temp_dir().join(format!("ground-bench-{vehicle}"));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir)?;
-    let port = free_port()?;
+    let dir = TempDir::new(&format!("ground-bench-{vehicle}"));
+    let port = testkit::free_port();
     let mut text = text
         .replace("\"../", &format!("\"{}/", repo.display()))
         .replace("vehicle = \"uav1\"", &format!("vehicle = \"{vehicle}\""))
@@ -426,7 +380,6 @@ fn fly_default(with_telemetry: bool, run: usize) -> anyhow::Result<(f64, f64, f6
     if let Some(n) = events {
         eprintln!("  (the ground station received {n} events)");
     }
-    let _ = std::fs::remove_dir_all(&dir);
     Ok((
         t["loop_median_ms"].as_f64().unwrap_or(f64::NAN),
         t["loop_p99_ms"].as_f64().unwrap_or(f64::NAN),
@@ -445,14 +398,14 @@ fn main() -> anyhow::Result<()> {
     let n = 200;
     println!("# ground link over loopback ({n} alerts each)");
     for tls in [false, true] {
-        let certs = std::env::temp_dir().join(format!("ground-bench-certs-{}", std::process::id()));
+        let certs = TempDir::new("ground-bench-certs");
         if tls {
-            make_certs(&certs)?;
+            make_certs(certs.path())?;
         }
         let rig = Rig::start(
             if tls { "bt" } else { "bp" },
             (2000.0, 2000.0),
-            tls.then_some(certs.as_path()),
+            tls.then_some(certs.path()),
         )?;
         let mut d = alert_delays(&rig, n)?;
         println!(
@@ -462,7 +415,6 @@ fn main() -> anyhow::Result<()> {
             quantile(&mut d, 0.99)
         );
         drop(rig);
-        let _ = std::fs::remove_dir_all(&certs);
     }
     // The default mission's 2 km × 2 km, and an area of about a million cells.
     for area in [(2000.0, 2000.0), (31_680.0, 25_330.0)] {

@@ -12,16 +12,9 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .expect("a free port")
-}
-
 #[test]
 fn vehicle_and_ground_station_meet_through_a_router() {
-    let port = free_port();
+    let port = testkit::free_port();
     let router_endpoint = format!("tcp/127.0.0.1:{port}");
     let _router = open_session(
         "router",

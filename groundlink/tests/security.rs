@@ -15,6 +15,7 @@ use rcgen::{
     BasicConstraints, CertificateParams, DnType, ExtendedKeyUsagePurpose, IsCa, Issuer, KeyPair,
     KeyUsagePurpose,
 };
+use testkit::TempDir;
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::pubsub::Subscriber;
 use zenoh::sample::{Sample, SampleKind};
@@ -26,30 +27,6 @@ const STATUS_KEY: &str = "sar/uav1/status";
 const CMD_KEY: &str = "sar/uav1/cmd";
 const STATE_KEY: &str = "sar/uav1/state";
 const ALIVE_KEY: &str = "sar/uav1/alive/telemetry";
-
-/// A directory under the system's temp dir, removed on drop.
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(tag: &str) -> TempDir {
-        let nanos = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.as_nanos())
-            .unwrap_or_default();
-        let dir = std::env::temp_dir().join(format!(
-            "telemetry-security-{tag}-{}-{nanos}",
-            std::process::id()
-        ));
-        std::fs::create_dir_all(&dir).expect("create temp dir");
-        TempDir(dir)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
 
 /// A certificate authority: its certificate written as `<name>-ca.pem`, and the issuer that
 /// signs leaf certificates.
@@ -114,16 +91,15 @@ struct Pki {
 }
 
 fn make_pki(tag: &str) -> Pki {
-    let dir = TempDir::new(tag);
-    let ca = make_ca(&dir.0, "mission");
-    let other = make_ca(&dir.0, "other");
-    let vehicle = make_leaf(&dir.0, "uav1", &ca, &ca.cert_path);
-    let ground = make_leaf(&dir.0, "ground-station", &ca, &ca.cert_path);
-    let intruder = make_leaf(&dir.0, "intruder", &ca, &ca.cert_path);
+    let dir = TempDir::new(&format!("telemetry-security-{tag}"));
+    let ca = make_ca(dir.path(), "mission");
+    let other = make_ca(dir.path(), "other");
+    let vehicle = make_leaf(dir.path(), "uav1", &ca, &ca.cert_path);
+    let ground = make_leaf(dir.path(), "ground-station", &ca, &ca.cert_path);
+    let intruder = make_leaf(dir.path(), "intruder", &ca, &ca.cert_path);
     // The rogue claims to be the ground station, trusts the mission's CA (whose certificate
     // is public), but its certificate comes from another CA.
-    let rogue_dir = dir.0.join("rogue");
-    std::fs::create_dir_all(&rogue_dir).expect("rogue dir");
+    let rogue_dir = dir.sub("rogue");
     let rogue = make_leaf(&rogue_dir, "ground-station", &other, &ca.cert_path);
     Pki {
         _dir: dir,
@@ -136,13 +112,6 @@ fn make_pki(tag: &str) -> Pki {
 
 fn shipped_acl() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("config/access_control.json5")
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .expect("bind 127.0.0.1:0")
-        .port()
 }
 
 /// The vehicle: listens with TLS and the shipped ACL, publishes its status every 100 ms,
@@ -159,7 +128,7 @@ struct Vehicle {
 
 impl Vehicle {
     fn start(tls: &TlsFiles) -> Vehicle {
-        let port = free_port();
+        let port = testkit::free_port();
         let config = session_config(
             "peer",
             &[format!("tls/127.0.0.1:{port}")],

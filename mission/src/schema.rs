@@ -1026,6 +1026,7 @@ impl TelemetryConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use testkit::mission::{Camera, Gaussian, Mission, Prior};
 
     /// A valid mission whose model, card and frame folders are made in a fresh folder.
     fn valid() -> String {
@@ -1033,48 +1034,20 @@ mod tests {
         std::fs::create_dir_all(dir.join("frames")).expect("temp folder");
         std::fs::write(dir.join("m.onnx"), b"x").expect("model");
         std::fs::write(dir.join("m.json"), b"{}").expect("card");
-        let dir = dir.display();
-        format!(
-            r#"
-vehicle = "t1"
-[area]
-width_m = 300.0
-height_m = 200.0
-altitude_m = 25.0
-fov_x_deg = 70.6
-fov_y_deg = 55.9
-[prior]
-kind = "gaussian-mixture"
-components = [{{ x_m = 100.0, y_m = 100.0, sigma_x_m = 50.0, sigma_y_m = 50.0, weight = 1.0 }}]
-[world]
-target_x_m = 120.0
-target_y_m = 90.0
-[camera]
-source = "sim"
-target_frames = "{dir}/frames"
-empty_frames = "{dir}/frames"
-width = 640
-height = 512
-format = "gray8"
-[detector]
-model = "{dir}/m.onnx"
-[planner]
-kind = "gain-rate"
-speed_mps = 20.0
-hover_s = 3.0
-false_alarm_delay_s = 60.0
-time_limit_s = 100000.0
-energy_budget_j = 5e7
-[output]
-dir = "out"
-[stages.camera]
-command = "camera-stage"
-[stages.detector]
-command = "detector-stage"
-[stages.planner]
-command = "planner-stage"
-"#
-        )
+        let mut m = Mission::new("t1");
+        m.prior = Prior::GaussianMixture {
+            uniform_weight: None,
+            components: vec![Gaussian {
+                x_m: 100.0,
+                y_m: 100.0,
+                sigma_x_m: 50.0,
+                sigma_y_m: 50.0,
+                weight: 1.0,
+            }],
+        };
+        m.camera = Camera::sim(dir.join("frames"), dir.join("frames"));
+        m.detector.model = dir.join("m.onnx");
+        m.render()
     }
 
     #[test]

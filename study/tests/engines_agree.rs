@@ -5,7 +5,8 @@
 //! same time, energy and false alarms, for every planner and many seeds.
 
 use mission::grid::{CellId, Grid, start_cell};
-use planner::online::{MissionEnd, MissionSpec, OnlineMission, Verdict};
+use planner::ground_check::{Answer, GroundCheck, SimulatedTeam};
+use planner::online::{MissionEnd, MissionSpec, OnlineMission};
 use planner::planners::PlannerKind;
 use study::scenario::{self, MissionDraw, Scenario};
 use study::sim::{MissionOutcome, SimSensor};
@@ -35,7 +36,8 @@ fn simulated(s: &Scenario, grid: &Grid, draw: &MissionDraw, kind: &PlannerKind) 
 }
 
 /// Flies the same draw through the online mission: the camera and detector are the study's
-/// simulated sensor (the k-th look at a cell gives the same answer), the ground team the truth.
+/// simulated sensor (the k-th look at a cell gives the same answer), the ground team the
+/// vehicle's simulated one (it answers from the truth).
 fn online(s: &Scenario, grid: &Grid, draw: &MissionDraw, kind: &PlannerKind) -> Course {
     let sensor = SimSensor {
         truth: s.sensor,
@@ -50,14 +52,15 @@ fn online(s: &Scenario, grid: &Grid, draw: &MissionDraw, kind: &PlannerKind) -> 
         start: start_cell(grid),
     })
     .expect("online mission");
+    let mut team = SimulatedTeam {
+        target: draw.target,
+    };
     let mut visits = vec![0u32; grid.len()];
     let max_looks = 1_000_000;
     while mission.end().is_none() && mission.looks() < max_looks {
         if let Some(look) = mission.awaiting_verdict() {
-            let verdict = if look.cell == draw.target {
-                Verdict::Confirmed
-            } else {
-                Verdict::Rejected
+            let Answer::Verdict(verdict) = team.answer(&look) else {
+                unreachable!("the simulated team answers at once")
             };
             mission.verdict(look.sequence, verdict).expect("verdict");
             continue;

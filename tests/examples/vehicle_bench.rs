@@ -19,7 +19,7 @@ fn cpu_ticks(pid: u32) -> Option<u64> {
 }
 
 fn idle_cpu(stage: &str, program: &str) {
-    let m = write_mission(&format!("idle{stage}"), 1, "");
+    let m = write_mission(&format!("idle{stage}"), 1);
     let mut child = Command::new(binary(program))
         .arg("--mission")
         .arg(&m.path)
@@ -33,10 +33,7 @@ fn idle_cpu(stage: &str, program: &str) {
     let (t0, c0) = (Instant::now(), cpu_ticks(pid).unwrap_or(0));
     std::thread::sleep(Duration::from_secs(10));
     let (dt, c1) = (t0.elapsed(), cpu_ticks(pid).unwrap_or(0));
-    // SAFETY: stopping our own child.
-    unsafe {
-        libc::kill(pid as libc::pid_t, libc::SIGTERM);
-    }
+    let _ = testkit::signal(pid, testkit::Signal::SIGTERM);
     let _ = child.wait();
     let ticks_per_s = 100.0;
     let cpu_s = (c1 - c0) as f64 / ticks_per_s;
@@ -57,7 +54,7 @@ fn main() {
     ] {
         let mut lat = Vec::new();
         for seed in [11u64, 12, 13, 14, 15] {
-            let m = write_mission(&format!("bench{stage}"), seed, "");
+            let m = write_mission(&format!("bench{stage}"), seed);
             let reference = fly_in_process(&m.file, 2_000);
             let strikes = strike_points(seed ^ stage.len() as u64, reference.looks, 2);
             let flight = fly_with_kills(m, program, &strikes);

@@ -7,30 +7,24 @@ use ground::fleet::{Fleet, GroundEvent};
 use ground::link::{GroundLink, GroundSettings};
 use groundlink::wire::{AlertMsg, CommandKind, CommandMsg, MissionState, ReplyMsg};
 use std::time::{Duration, Instant};
+use testkit::mission::{Mission, Stage, Telemetry};
 
-/// A free TCP port on the loopback interface.
-pub fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .expect("a free loopback port")
-}
-
-/// The `[telemetry]` and `[stages.telemetry]` sections of a test mission whose vehicle
-/// listens on `port`.
-pub fn telemetry_sections(port: u16, prefix: &str) -> String {
-    format!(
-        r#"
-[telemetry]
-prefix = "{prefix}"
-listen = ["tcp/127.0.0.1:{port}"]
-map_rate_hz = 20.0
-[stages.telemetry]
-command = "{bin}/telemetry-stage"
-backoff_ms = 20
-"#,
-        bin = crate::bin_dir().display()
-    )
+/// Makes test mission `m` answered by a ground station: `planner.ground = "remote"` with
+/// `verdict_wait_ms`, a `[telemetry]` section listening on `tcp/127.0.0.1:<port>` under
+/// `prefix`, and its telemetry stage.
+pub fn remote_ground(m: &mut Mission, port: u16, prefix: &str, verdict_wait_ms: u64) {
+    m.planner.ground = Some("remote".into());
+    m.planner.verdict_wait_ms = Some(verdict_wait_ms);
+    m.telemetry = Some(Telemetry {
+        prefix: Some(prefix.into()),
+        listen: vec![format!("tcp/127.0.0.1:{port}")],
+        map_rate_hz: Some(20.0),
+        tls: None,
+    });
+    m.set_stage(Stage {
+        backoff_ms: Some(20),
+        ..Stage::new("telemetry", crate::bin_dir().join("telemetry-stage"))
+    });
 }
 
 /// A test's ground station.

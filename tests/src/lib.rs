@@ -8,14 +8,17 @@ pub mod ground_team;
 use messages::FrameRef;
 use mission::MissionFile;
 use mission::result::{MissionEnd, MissionResult};
+use planner::ground_check::{Answer, GroundCheck, SimulatedTeam};
 use planner::journal::Journal;
 use planner::node::waypoint;
-use planner::online::{LookRecord, OnlineMission, Verdict};
+use planner::online::{LookRecord, OnlineMission};
 use planner::setup::vehicle_setup;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::{Mutex, MutexGuard};
 use std::time::{Duration, Instant};
+use testkit::Signal;
+use testkit::mission::{Area, Camera, Detector, Gaussian, Mission, Prior, Stage, World};
 
 /// The repository root.
 pub fn repo() -> PathBuf {
@@ -104,83 +107,49 @@ pub fn test_model(dir: &Path) -> PathBuf {
 }
 
 /// Writes a mission on a 10×10-cell area for test `name` with its own vehicle id; `seed`
-/// moves the target and the frame choice. `extra` is appended to the file (e.g. a stage's
-/// restart settings).
-pub fn write_mission(name: &str, seed: u64, extra: &str) -> TestMission {
-    write_mission_with(name, seed, "", extra)
+/// moves the target and the frame choice.
+pub fn write_mission(name: &str, seed: u64) -> TestMission {
+    write_mission_with(name, seed, |_| {})
 }
 
-/// [`write_mission`] with `planner_extra` added to the `[planner]` table (e.g. a remote
-/// ground).
-pub fn write_mission_with(name: &str, seed: u64, planner_extra: &str, extra: &str) -> TestMission {
+/// [`write_mission`] with `edit` applied to the mission before it is written (e.g.
+/// [`ground_team::remote_ground`]).
+pub fn write_mission_with(name: &str, seed: u64, edit: impl FnOnce(&mut Mission)) -> TestMission {
     let vehicle = format!("t{}{name}{seed}", std::process::id());
     let dir = std::env::temp_dir().join(format!("vehicle-test-{vehicle}"));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).expect("test folder");
-    let repo = repo();
     let h = mission::mix64(seed ^ 0xA5A5);
-    let tx = 20.0 + (h % 260) as f64;
-    let ty = 20.0 + ((h >> 20) % 210) as f64;
-    let bin = bin_dir();
-    let model = test_model(&dir);
-    let model = model.display();
-    let text = format!(
-        r#"vehicle = "{vehicle}"
-[area]
-width_m = 300.0
-height_m = 250.0
-altitude_m = 60.0
-fov_x_deg = 32.7
-fov_y_deg = 26.4
-overlap_x = 0.1
-overlap_y = 0.1
-origin_lat_deg = 42.3868
-origin_lon_deg = -72.5301
-[prior]
-kind = "gaussian-mixture"
-uniform_weight = 0.3
-components = [{{ x_m = 150.0, y_m = 125.0, sigma_x_m = 70.0, sigma_y_m = 60.0, weight = 1.0 }}]
-[world]
-target_x_m = {tx}
-target_y_m = {ty}
-seed = {seed}
-[camera]
-source = "sim"
-target_frames = "{repo}/data-sample/sar_frames_val/person"
-empty_frames = "{repo}/data-sample/sar_frames_val/none"
-width = 640
-height = 512
-format = "gray8"
-[detector]
-model = "{model}"
-threads = 1
-[planner]
-kind = "gain-rate"
-speed_mps = 20.0
-hover_s = 3.0
-false_alarm_delay_s = 60.0
-time_limit_s = 200000.0
-energy_budget_j = 5.0e7
-rerequest_ms = 400
-{planner_extra}
-[output]
-dir = "{dir}/out"
-[stages.camera]
-command = "{bin}/camera-stage"
-backoff_ms = 20
-[stages.detector]
-command = "{bin}/detector-stage"
-backoff_ms = 20
-[stages.planner]
-command = "{bin}/planner-stage"
-backoff_ms = 20
-{extra}"#,
-        repo = repo.display(),
-        dir = dir.display(),
-        bin = bin.display(),
-    );
+    let frames = repo().join("data-sample/sar_frames_val");
+    let mut m = Mission::new(&vehicle);
+    m.area = Area::thermal(300.0, 250.0);
+    m.prior = Prior::GaussianMixture {
+        uniform_weight: Some(0.3),
+        components: vec![Gaussian {
+            x_m: 150.0,
+            y_m: 125.0,
+            sigma_x_m: 70.0,
+            sigma_y_m: 60.0,
+            weight: 1.0,
+        }],
+    };
+    m.world = World {
+        target_x_m: 20.0 + (h % 260) as f64,
+        target_y_m: 20.0 + ((h >> 20) % 210) as f64,
+        seed: Some(seed),
+    };
+    m.camera = Camera::sim(frames.join("person"), frames.join("none"));
+    m.detector = Detector {
+        model: test_model(&dir),
+        threads: Some(1),
+    };
+    m.planner.time_limit_s = 200_000.0;
+    m.planner.rerequest_ms = Some(400);
+    m.output_dir = dir.join("out");
+    m.stages = Stage::vehicle(Some(&bin_dir()), Some(20));
+    edit(&mut m);
     let path = dir.join("mission.toml");
-    std::fs::write(&path, text).expect("write mission");
+    m.write(&path).expect("write mission");
     let file = MissionFile::load(&path).expect("test mission is valid");
     TestMission { path, dir, file }
 }
@@ -203,7 +172,9 @@ pub struct Reference {
 /// the same detector library, the same online mission, without IPC. Bounded by `max_looks`.
 pub fn fly_in_process(mission: &MissionFile, max_looks: u64) -> Reference {
     let setup = vehicle_setup(mission).expect("set-up");
-    let target = setup.target;
+    let mut team = SimulatedTeam {
+        target: setup.target,
+    };
     let mut m = OnlineMission::new(setup.spec).expect("mission");
     let mut cam = camera::Camera::from_mission(mission).expect("camera");
     let mut det = detector::Detector::load_with(
@@ -217,10 +188,8 @@ pub fn fly_in_process(mission: &MissionFile, max_looks: u64) -> Reference {
     let mut buf = vec![0u8; cam.frame_bytes()];
     while m.end().is_none() && m.looks() < max_looks {
         if let Some(look) = m.awaiting_verdict() {
-            let v = if look.cell == target {
-                Verdict::Confirmed
-            } else {
-                Verdict::Rejected
+            let Answer::Verdict(v) = team.answer(&look) else {
+                unreachable!("the simulated team answers at once")
             };
             m.verdict(look.sequence, v).expect("verdict");
             continue;
@@ -293,10 +262,8 @@ impl Drop for Launched {
         if !running(&mut self.child) {
             return;
         }
-        // SAFETY: kill(2) on our own child, not yet reaped, so its pid is still ours.
-        unsafe {
-            libc::kill(self.child.id() as libc::pid_t, libc::SIGTERM);
-        }
+        // Our own child, not yet reaped, so its pid is still ours.
+        let _ = testkit::signal(self.child.id(), Signal::SIGTERM);
         let t = Instant::now();
         while running(&mut self.child) {
             if t.elapsed() > Duration::from_secs(10) {
@@ -351,12 +318,9 @@ pub fn pids_with(needle: &str, program: Option<&str>) -> Vec<u32> {
     out
 }
 
-/// Sends SIGKILL to `pid`.
+/// Sends SIGKILL to `pid` (a process that is gone already is no error).
 pub fn sigkill(pid: u32) {
-    // SAFETY: kill(2) on a pid we found; a gone process only yields ESRCH.
-    unsafe {
-        libc::kill(pid as libc::pid_t, libc::SIGKILL);
-    }
+    let _ = testkit::signal(pid, Signal::SIGKILL);
 }
 
 /// Looks applied so far according to the mission's journal (0 before it exists).
@@ -491,7 +455,7 @@ pub fn strike_points(seed: u64, looks: u64, kills: usize) -> Vec<usize> {
 /// tests that must interrupt a mission under way.
 pub fn long_mission(name: &str, looks: u64) -> TestMission {
     for seed in 100..140 {
-        let m = write_mission(name, seed, "");
+        let m = write_mission(name, seed);
         if fly_in_process(&m.file, looks).looks >= looks {
             return m;
         }

@@ -10,7 +10,7 @@ use vehicle_tests::*;
 #[test]
 fn a_bad_mission_value_is_refused_before_any_stage_starts() {
     let _serial = serial();
-    let m = write_mission("badvalue", 31, "");
+    let m = write_mission("badvalue", 31);
     let text = std::fs::read_to_string(&m.path).expect("read");
     std::fs::write(&m.path, text.replace("hover_s = 3.0", "hover_s = -1.0")).expect("write");
     let code = launch(&m).wait(Duration::from_secs(30), &m);
@@ -26,7 +26,7 @@ fn a_bad_mission_value_is_refused_before_any_stage_starts() {
 #[test]
 fn a_torn_journal_is_recovered_and_the_mission_ends_the_same() {
     let _serial = serial();
-    let m = write_mission("torn", 32, "");
+    let m = write_mission("torn", 32);
     let reference = fly_in_process(&m.file, 2_000);
     assert_eq!(
         launch(&m).wait(Duration::from_secs(120), &m),
@@ -63,7 +63,7 @@ fn a_torn_journal_is_recovered_and_the_mission_ends_the_same() {
 #[test]
 fn bad_frames_and_detections_are_refused_and_the_mission_goes_on() {
     let _serial = serial();
-    let m = write_mission("badmsg", 33, "");
+    let m = write_mission("badmsg", 33);
     let reference = fly_in_process(&m.file, 2_000);
     let running = launch(&m);
     assert!(

@@ -8,7 +8,7 @@ use vehicle_tests::*;
 fn process_set_finds_the_target_and_matches_the_in_process_loop() {
     let _serial = serial();
     let shm_before = shm_entries();
-    let m = write_mission("e2e", 1, "");
+    let m = write_mission("e2e", 1);
     let reference = fly_in_process(&m.file, 2_000);
     assert!(reference.found, "the reference flight finds the target");
     let code = launch(&m).wait(Duration::from_secs(120), &m);

@@ -13,7 +13,7 @@ fn kill_stage_during_missions(stage: &str, program: &str) {
     let _serial = serial();
     let shm_before = shm_entries();
     for seed in SEEDS {
-        let m = write_mission(&format!("kill{stage}"), seed, "");
+        let m = write_mission(&format!("kill{stage}"), seed);
         let reference = fly_in_process(&m.file, 2_000);
         let strikes = strike_points(
             seed ^ stage.len() as u64,
@@ -101,10 +101,7 @@ fn ctrl_c_stops_every_stage_cleanly() {
     let running = launch(&m);
     let started = wait_for(Duration::from_secs(60), || journal_looks(&m) >= 3);
     assert!(started, "the mission never got going; log:\n{}", log(&m));
-    // SAFETY: signalling our own child.
-    unsafe {
-        libc::kill(running.child.id() as libc::pid_t, libc::SIGINT);
-    }
+    testkit::signal(running.child.id(), testkit::Signal::SIGINT).expect("SIGINT to launch");
     let code = running.wait(Duration::from_secs(30), &m);
     assert_eq!(code, 3, "interrupted missions exit 3; log:\n{}", log(&m));
     assert!(log(&m).contains("stopping every stage"), "{}", log(&m));

@@ -11,7 +11,7 @@ mod chrome;
 use planner::online::{LookRecord, Verdict};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
-use vehicle_tests::ground_team::{free_port, telemetry_sections};
+use vehicle_tests::ground_team::remote_ground;
 use vehicle_tests::*;
 
 /// A child process killed (SIGINT first, so it writes its files) when dropped.
@@ -19,8 +19,7 @@ struct Ground(Child);
 
 impl Ground {
     fn stop(&mut self) {
-        // SAFETY: signalling our own child.
-        unsafe { libc::kill(self.0.id() as i32, libc::SIGINT) };
+        let _ = testkit::signal(self.0.id(), testkit::Signal::SIGINT);
         let t = Instant::now();
         while t.elapsed() < Duration::from_secs(5) {
             if let Ok(Some(_)) = self.0.try_wait() {
@@ -42,18 +41,12 @@ impl Drop for Ground {
 #[test]
 fn a_click_on_reject_rules_the_cell_out_and_a_click_on_confirm_ends_the_mission() {
     let _serial = serial();
-    let port = free_port();
-    let m = write_mission_with(
-        "gcs",
-        1,
-        "ground = \"remote\"\nverdict_wait_ms = 60000",
-        &telemetry_sections(port, "sargcs"),
-    );
+    let [port, http] = testkit::free_ports();
+    let m = write_mission_with("gcs", 1, |m| remote_ground(m, port, "sargcs", 60_000));
     let target = planner::setup::vehicle_setup(&m.file)
         .expect("set-up")
         .target;
     let vehicle = m.file.vehicle.clone();
-    let http = free_port();
     let json_log = m.dir.join("ground.jsonl");
     let plans = m.dir.join("plans");
     let mcap = m.dir.join("mission.mcap");

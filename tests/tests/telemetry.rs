@@ -9,20 +9,15 @@ use groundlink::wire::{AlertState, CommandKind, CommandMsg, MissionState, ReplyO
 use mission::result::MissionEnd;
 use planner::online::LookRecord;
 use std::time::{Duration, Instant};
-use vehicle_tests::ground_team::{TestGround, free_port, telemetry_sections};
+use vehicle_tests::ground_team::{TestGround, remote_ground};
 use vehicle_tests::*;
 
 const PREFIX: &str = "sartest";
 
 /// A remote-ground mission with a telemetry stage listening on a fresh port.
 fn remote_mission(name: &str, seed: u64, wait_ms: u64) -> (TestMission, u16) {
-    let port = free_port();
-    let m = write_mission_with(
-        name,
-        seed,
-        &format!("ground = \"remote\"\nverdict_wait_ms = {wait_ms}"),
-        &telemetry_sections(port, PREFIX),
-    );
+    let port = testkit::free_port();
+    let m = write_mission_with(name, seed, |m| remote_ground(m, port, PREFIX, wait_ms));
     (m, port)
 }
 

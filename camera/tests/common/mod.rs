@@ -5,33 +5,10 @@
 use image::{GrayImage, Luma, Rgb, RgbImage};
 use messages::{WIRE_VERSION, Waypoint};
 use mission::MissionFile;
-use std::path::{Path, PathBuf};
+use std::path::Path;
+use testkit::mission::{Camera, Mission};
 
-/// A temporary folder, removed on drop.
-pub struct TempDir(pub PathBuf);
-
-impl TempDir {
-    /// A fresh folder unique to this process and `name`.
-    pub fn new(name: &str) -> TempDir {
-        let dir = std::env::temp_dir().join(format!("camera-test-{}-{name}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).expect("create temp folder");
-        TempDir(dir)
-    }
-
-    /// A subfolder, created.
-    pub fn sub(&self, name: &str) -> PathBuf {
-        let d = self.0.join(name);
-        std::fs::create_dir_all(&d).expect("create subfolder");
-        d
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
+pub use testkit::TempDir;
 
 /// Writes a `w × h` gray PNG of constant value `v`.
 pub fn gray_png(dir: &Path, name: &str, w: u32, h: u32, v: u8) {
@@ -65,56 +42,38 @@ pub fn sim_world(dir: &TempDir) {
     }
 }
 
-/// A valid mission file `dir/mission.toml` for vehicle `vehicle` whose frame folders are `dir/target`, `dir/empty`
-/// and `dir/folder`; `camera` is the body of its `[camera]` table without the folders.
-pub fn mission(dir: &TempDir, vehicle: &str, camera: &str, seed: u64) -> MissionFile {
-    let d = &dir.0;
-    std::fs::write(d.join("m.onnx"), b"x").expect("model");
-    std::fs::write(d.join("m.json"), b"{}").expect("card");
+/// The `[camera]` table of [`mission`]: `source`, `width × height` frames of `format`, on the
+/// frame folders `target`, `empty` and `folder`.
+pub fn camera(source: &str, width: u32, height: u32, format: &str) -> Camera {
+    Camera {
+        source: source.into(),
+        folder: Some("folder".into()),
+        width,
+        height,
+        format: format.into(),
+        ..Camera::sim("target", "empty")
+    }
+}
+
+/// The simulated camera most tests use: 8 × 6 gray frames.
+pub fn sim_gray() -> Camera {
+    camera("sim", 8, 6, "gray8")
+}
+
+/// A valid mission file `dir/mission.toml` for vehicle `vehicle` with `camera` (whose frame
+/// folders `dir/target`, `dir/empty` and `dir/folder` are made) and world seed `seed`: the
+/// small test mission with a uniform prior.
+pub fn mission(dir: &TempDir, vehicle: &str, camera: Camera, seed: u64) -> MissionFile {
+    std::fs::write(dir.join("m.onnx"), b"x").expect("model");
+    std::fs::write(dir.join("m.json"), b"{}").expect("card");
     for sub in ["target", "empty", "folder"] {
         dir.sub(sub);
     }
-    let text = format!(
-        r#"
-vehicle = "{vehicle}"
-[area]
-width_m = 300.0
-height_m = 200.0
-altitude_m = 25.0
-fov_x_deg = 70.6
-fov_y_deg = 55.9
-[prior]
-kind = "uniform"
-[world]
-target_x_m = 120.0
-target_y_m = 90.0
-seed = {seed}
-[camera]
-target_frames = "target"
-empty_frames = "empty"
-folder = "folder"
-{camera}
-[detector]
-model = "m.onnx"
-[planner]
-kind = "gain-rate"
-speed_mps = 20.0
-hover_s = 3.0
-false_alarm_delay_s = 60.0
-time_limit_s = 100000.0
-energy_budget_j = 5e7
-[output]
-dir = "out"
-[stages.camera]
-command = "camera-stage"
-[stages.detector]
-command = "detector-stage"
-[stages.planner]
-command = "planner-stage"
-"#
-    );
-    let path = d.join("mission.toml");
-    std::fs::write(&path, text).expect("write mission file");
+    let mut m = Mission::new(vehicle);
+    m.world.seed = Some(seed);
+    m.camera = camera;
+    let path = dir.join("mission.toml");
+    m.write(&path).expect("write mission file");
     MissionFile::load(&path).expect("valid mission")
 }
 

@@ -179,33 +179,19 @@ impl Drop for Chrome {
         // Close the DevTools connection first, then kill the whole group, reap, and only
         // then remove the profile (no process left writing into it).
         drop(self.browser.take());
-        if let Ok(pgid) = libc::pid_t::try_from(self.child.id()) {
-            // SAFETY: plain syscall on the group this struct started.
-            unsafe {
-                libc::kill(-pgid, libc::SIGKILL);
-            }
-        }
+        let _ = testkit::signal_group(self.child.id(), testkit::Signal::SIGKILL);
         let _ = self.child.kill();
         let _ = self.child.wait();
         // Children of the group are reparented and reaped by init; wait until none is left
         // so that the profile is not written while it is removed (bounded).
         let deadline = Instant::now() + Duration::from_secs(5);
-        while group_alive(self.child.id()) && Instant::now() < deadline {
+        while testkit::group_alive(self.child.id()) && Instant::now() < deadline {
             std::thread::sleep(Duration::from_millis(20));
         }
         if let Some(p) = self.profile.take() {
             let _ = p.close();
         }
     }
-}
-
-/// Whether any process of the group `pgid` is still alive.
-fn group_alive(pgid: u32) -> bool {
-    let Ok(pgid) = libc::pid_t::try_from(pgid) else {
-        return false;
-    };
-    // SAFETY: signal 0 only checks for existence.
-    unsafe { libc::kill(-pgid, 0) == 0 }
 }
 
 /// One tab of the browser.
