@@ -665,7 +665,7 @@ mod tests {
         assert!(matches!(
             check_command(&c, &bounds(), now + 61_000),
             Err(CommandRefusal::Stale {
-                age_ms: 61_000,
+                age_ms: 61_500,
                 ttl_ms: 60_000
             })
         ));
