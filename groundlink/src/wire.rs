@@ -292,19 +292,6 @@ pub struct CommandMsg {
 }
 
 impl CommandMsg {
-    /// The command `body` with the station's `id`, issue time and name.
-    pub fn new(id: u64, body: CommandBody, issued_unix_ms: u64, from: Option<String>) -> Self {
-        CommandMsg {
-            id,
-            kind: body.kind,
-            look: body.look,
-            cell: body.cell,
-            prior: body.prior,
-            issued_unix_ms,
-            from,
-        }
-    }
-
     /// What the command asks, as the wire spells it.
     pub fn body(&self) -> CommandBody {
         CommandBody {
