@@ -1,8 +1,9 @@
 //! Mutual TLS and the shipped access-control file on loopback: a vehicle session listening on
-//! `tls/127.0.0.1:<port>` with `session_config` and `config/access_control.json5`, and four
+//! `tls/127.0.0.1:<port>` with `session_config` and `config/access_control.json5`, and five
 //! peers — the ground station (its own certificate), an intruder (a certificate of the same CA
-//! with the wrong common name), a rogue (a certificate named `ground-station` but signed by
-//! another CA) and a plain `tcp/` peer. Certificates are made here with rcgen.
+//! with the wrong common name), a peer holding the vehicle's own certificate (CN `uav1`), a
+//! rogue (a certificate named `ground-station` but signed by another CA) and a plain `tcp/`
+//! peer. Certificates are made here with rcgen.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -241,12 +242,17 @@ fn connected_to(session: &Session, vehicle: &Vehicle) -> bool {
 /// Puts commands on the vehicle's command key every 100 ms until the vehicle has one, or
 /// [`WAIT`] has passed; returns what the vehicle received.
 fn send_commands(sender: &Session, vehicle: &Vehicle) -> Vec<String> {
+    send_labelled_commands(sender, vehicle, "command")
+}
+
+/// [`send_commands`] with payloads `<label> <n>`, so a test can tell whose commands arrived.
+fn send_labelled_commands(sender: &Session, vehicle: &Vehicle, label: &str) -> Vec<String> {
     let deadline = Instant::now() + WAIT;
     let mut got = Vec::new();
     let mut n = 0;
     while Instant::now() < deadline && got.is_empty() {
         sender
-            .put(CMD_KEY, format!("command {n}"))
+            .put(CMD_KEY, format!("{label} {n}"))
             .wait()
             .expect("put command");
         n += 1;
@@ -355,6 +361,41 @@ fn an_intruder_with_a_valid_certificate_but_the_wrong_name_gets_nothing_and_comm
         "the intruder's commands arrived: {commands:?}"
     );
     let _ = intruder.close().wait();
+}
+
+#[test]
+fn a_peer_with_the_vehicles_own_certificate_cannot_command_it() {
+    let pki = make_pki("own-cert");
+    let vehicle = Vehicle::start(&pki.vehicle);
+    // The vehicle's certificate copied off the vehicle (or a second process holding it): the
+    // link is up and the peer is `uav1` to the access control, which lets `uav1` publish its
+    // telemetry, but a command must come from the ground station's certificate only.
+    let twin = peer(&vehicle.tls_endpoint(), Some(&pki.vehicle), false);
+    assert!(
+        connected_to(&twin, &vehicle),
+        "the peer with the vehicle's certificate never connected"
+    );
+    let commands = send_labelled_commands(&twin, &vehicle, "twin");
+    assert!(
+        commands.is_empty(),
+        "commands put with the vehicle's own certificate arrived: {commands:?}"
+    );
+    // The vehicle still takes the ground station's commands, so the refusal above is the
+    // certificate's, not a vehicle that takes none; and none of the twin's came late.
+    let ground = peer(&vehicle.tls_endpoint(), Some(&pki.ground), true);
+    assert!(connected_to(&ground, &vehicle), "ground never connected");
+    let mut received = send_labelled_commands(&ground, &vehicle, "ground");
+    assert!(
+        received.iter().any(|c| c.starts_with("ground ")),
+        "no command of the ground station reached the vehicle: {received:?}"
+    );
+    received.extend(vehicle.received_commands());
+    assert!(
+        received.iter().all(|c| c.starts_with("ground ")),
+        "a command put with the vehicle's own certificate arrived: {received:?}"
+    );
+    let _ = twin.close().wait();
+    let _ = ground.close().wait();
 }
 
 #[test]
