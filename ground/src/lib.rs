@@ -8,6 +8,7 @@
 //! plan. What travels, and how sessions are secured, is the `groundlink` crate's.
 
 pub mod fleet;
+pub mod geo;
 pub mod link;
 pub mod plan;
 pub mod record;

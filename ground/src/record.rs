@@ -2,13 +2,16 @@
 //! opens with no plug-in: per vehicle
 //!
 //! - `/<vehicle>/location`: `foxglove.LocationFix`, one per pose that has a latitude and a
-//!   longitude (Foxglove's Map panel draws the track);
+//!   longitude (Foxglove's Map panel draws the track), and, on a catch-up, one per look of its
+//!   path not located yet (the centre of the look's cell, placed by the vehicle's projection,
+//!   at the catch-up's log time): a recording started after a station restart holds the path
+//!   so far;
 //! - `/<vehicle>/map`: `foxglove.RawImage`, the probability map as a `mono8` image normalised
 //!   by its maximum (north up, one pixel per cell), at most once per second of log time, after
 //!   each catch-up, and the latest one at the end (Foxglove's Image panel shows it);
 //! - `/<vehicle>/events`: our own JSON schema `sar.GroundEvent` for everything else (status,
-//!   detection, alert without its photo, reply, stage, waypoint, and poses without a
-//!   latitude), for the Raw Messages, Log and Plot panels.
+//!   detection, alert without its photo, reply, stage, waypoint, poses without a latitude,
+//!   and catch-ups without their map and photos), for the Raw Messages, Log and Plot panels.
 //!
 //! `RawImage` rather than `foxglove.Grid`: a `Grid` is only drawn by the 3D panel, placed by a
 //! frame transform that this recording would have to invent; a `RawImage` shows in the Image
@@ -19,6 +22,7 @@
 
 use crate::fleet::{GroundEvent, VehicleState};
 use base64::Engine;
+use groundlink::wire::CatchUp;
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::BufWriter;
@@ -175,7 +179,7 @@ pub const EVENT_SCHEMA: &str = r#"{
     },
     "event": {
       "type": "string",
-      "enum": ["pose", "status", "detection", "alert", "waypoint", "reply", "stage"],
+      "enum": ["pose", "status", "detection", "alert", "waypoint", "reply", "stage", "catch-up"],
       "description": "What kind of event"
     },
     "vehicle": { "type": "string", "description": "The vehicle" }
@@ -281,6 +285,8 @@ pub struct Recorder {
     channels: BTreeMap<(String, Kind), (u16, String)>,
     sequence: BTreeMap<u16, u32>,
     maps: BTreeMap<String, MapTrack>,
+    /// Per vehicle, the looks (1, 2, …) already on its location channel.
+    located: BTreeMap<String, u64>,
     counts: BTreeMap<String, u64>,
     bounds: Option<(u64, u64)>,
 }
@@ -316,6 +322,22 @@ pub fn map_image(vehicle: &VehicleState) -> Option<(usize, usize, Vec<u8>)> {
         }));
     }
     Some((cols, rows, pixels))
+}
+
+/// A `foxglove.LocationFix` as JSON bytes; the altitude is above the ground (the mission
+/// knows no terrain height).
+fn location_fix(frame: &str, lat: f64, lon: f64, altitude_m: f64, time_ns: u64) -> Vec<u8> {
+    let covariance = [0.0_f64; 9];
+    let fix = serde_json::json!({
+        "timestamp": time_json(time_ns),
+        "frame_id": frame,
+        "latitude": lat,
+        "longitude": lon,
+        "altitude": altitude_m,
+        "position_covariance": covariance,
+        "position_covariance_type": 0,
+    });
+    fix.to_string().into_bytes()
 }
 
 impl Recorder {
@@ -359,6 +381,7 @@ impl Recorder {
             channels: BTreeMap::new(),
             sequence: BTreeMap::new(),
             maps: BTreeMap::new(),
+            located: BTreeMap::new(),
             counts: BTreeMap::new(),
             bounds: None,
         })
@@ -425,50 +448,73 @@ impl Recorder {
     ) -> Result<(), RecordError> {
         let name = event.vehicle();
         match event {
-            GroundEvent::Pose(p) if p.lat_deg.is_some() && p.lon_deg.is_some() => {
-                let covariance = [0.0_f64; 9];
-                let fix = serde_json::json!({
-                    "timestamp": time_json(p.capture_unix_ns),
-                    "frame_id": name,
-                    "latitude": p.lat_deg,
-                    "longitude": p.lon_deg,
-                    // Above the ground: the mission knows no terrain height.
-                    "altitude": p.altitude_m,
-                    "position_covariance": covariance,
-                    "position_covariance_type": 0,
-                });
-                self.write(
-                    name,
-                    Kind::Location,
-                    log_time_ns,
-                    &serde_json::to_vec(&fix)?,
-                )?;
-            }
+            GroundEvent::Pose(p) => match (p.lat_deg, p.lon_deg) {
+                (Some(lat), Some(lon)) => {
+                    let fix = location_fix(name, lat, lon, p.altitude_m, p.capture_unix_ns);
+                    self.write(name, Kind::Location, log_time_ns, &fix)?;
+                    let located = self.located.entry(name.to_owned()).or_insert(0);
+                    *located = (*located).max(p.look);
+                }
+                _ => self.write_event(event, log_time_ns)?,
+            },
             GroundEvent::Map(_) => {
                 self.map(name, vehicle, log_time_ns, false)?;
                 return Ok(());
             }
-            GroundEvent::CatchUp(_) => {
+            GroundEvent::CatchUp(c) => {
+                self.catch_up_path(c, log_time_ns)?;
+                self.write_event(event, log_time_ns)?;
                 self.map(name, vehicle, log_time_ns, true)?;
                 return Ok(());
             }
-            _ => {
-                let mut value = serde_json::to_value(event)?;
-                if let Some(fields) = value.as_object_mut() {
-                    fields.remove("jpeg_base64");
-                    fields.insert("timestamp".into(), time_json(log_time_ns));
-                }
-                self.write(
-                    name,
-                    Kind::Events,
-                    log_time_ns,
-                    &serde_json::to_vec(&value)?,
-                )?;
-            }
+            _ => self.write_event(event, log_time_ns)?,
         }
         // A map held back by the period goes out with the vehicle's first event past it: the
         // map has not changed since (a change would have replaced it).
         self.flush_due_map(name, log_time_ns)
+    }
+
+    /// Writes `event` on the vehicle's event channel stamped `log_time_ns`, without photos
+    /// and without a catch-up's map (megabytes, written as an image on the map channel).
+    fn write_event(&mut self, event: &GroundEvent, log_time_ns: u64) -> Result<(), RecordError> {
+        let mut value = serde_json::to_value(event)?;
+        if let Some(fields) = value.as_object_mut() {
+            fields.remove("jpeg_base64");
+            fields.remove("map_f32_base64");
+            if let Some(alerts) = fields.get_mut("alerts").and_then(|a| a.as_array_mut()) {
+                for a in alerts.iter_mut().filter_map(|a| a.as_object_mut()) {
+                    a.remove("jpeg_base64");
+                }
+            }
+            fields.insert("timestamp".into(), time_json(log_time_ns));
+        }
+        self.write(
+            event.vehicle(),
+            Kind::Events,
+            log_time_ns,
+            &serde_json::to_vec(&value)?,
+        )
+    }
+
+    /// Locates the looks of a catch-up's path that the location channel lacks (all of them
+    /// after a station restart), each at its cell's centre, stamped with the catch-up's log
+    /// time (the vehicle's catch-up carries no capture times). Nothing without an origin.
+    fn catch_up_path(&mut self, c: &CatchUp, log_time_ns: u64) -> Result<(), RecordError> {
+        let name = c.vehicle.as_str();
+        let done = self.located.get(name).copied().unwrap_or(0);
+        let Some(origin) = crate::geo::origin(&c.grid) else {
+            return Ok(());
+        };
+        let from = usize::try_from(done).unwrap_or(usize::MAX);
+        for &cell in c.path.iter().skip(from) {
+            let (x, y) = crate::geo::cell_centre_m(&c.grid, cell);
+            let (lat, lon) = origin.to_geo(x, y);
+            let fix = location_fix(name, lat, lon, c.grid.altitude_m, log_time_ns);
+            self.write(name, Kind::Location, log_time_ns, &fix)?;
+        }
+        let located = self.located.entry(name.to_owned()).or_insert(0);
+        *located = (*located).max(c.path.len() as u64);
+        Ok(())
     }
 
     fn flush_due_map(&mut self, name: &str, log_time_ns: u64) -> Result<(), RecordError> {

@@ -186,8 +186,10 @@ fn a_recorded_mission_reads_back_with_foxglove_schemas_counts_and_contents() {
         .map(|(t, ms)| (t.clone(), ms.len() as u64))
         .collect();
     let expected: BTreeMap<String, u64> = [
-        ("/uav1/events".to_owned(), 3),
-        ("/uav1/location".to_owned(), 2),
+        // The status, the alert, the reply and the two catch-ups.
+        ("/uav1/events".to_owned(), 5),
+        // The first catch-up's path (looks 1 and 2), then the two poses.
+        ("/uav1/location".to_owned(), 4),
         ("/uav1/map".to_owned(), 5),
     ]
     .into();
@@ -218,8 +220,8 @@ fn a_recorded_mission_reads_back_with_foxglove_schemas_counts_and_contents() {
         }
     }
 
-    // The second fix is the second pose.
-    let fix = &by_topic["/uav1/location"][1];
+    // The fourth fix is the second pose.
+    let fix = &by_topic["/uav1/location"][3];
     assert_eq!(fix.log_time, T0 + 1200 * MS);
     let v: serde_json::Value = serde_json::from_slice(&fix.data).expect("fix JSON");
     assert_eq!(v["latitude"].as_f64(), Some(47.00007));
@@ -279,15 +281,91 @@ fn a_recorded_mission_reads_back_with_foxglove_schemas_counts_and_contents() {
         .iter()
         .map(|k| k["event"].as_str().expect("event"))
         .collect();
-    assert_eq!(names, ["status", "alert", "reply"]);
-    assert_eq!(kinds[1]["look"], 2);
-    assert_eq!(kinds[1]["state"], "open");
-    assert!(kinds[1].get("jpeg_base64").is_none(), "no photo in the log");
-    assert_eq!(kinds[2]["id"], 7);
+    assert_eq!(names, ["catch-up", "status", "alert", "reply", "catch-up"]);
+    assert!(
+        kinds[0].get("map_f32_base64").is_none(),
+        "no map in the events"
+    );
+    assert_eq!(kinds[0]["path"], serde_json::json!([0, 1]));
+    assert_eq!(kinds[2]["look"], 2);
+    assert_eq!(kinds[2]["state"], "open");
+    assert!(kinds[2].get("jpeg_base64").is_none(), "no photo in the log");
+    assert_eq!(kinds[3]["id"], 7);
     assert_eq!(
-        kinds[2]["timestamp"]["sec"].as_u64(),
+        kinds[3]["timestamp"]["sec"].as_u64(),
         Some((T0 + 2600 * MS) / 1_000_000_000)
     );
+}
+
+/// Reads a recording back: its messages by topic.
+fn read_back(path: &std::path::Path) -> BTreeMap<String, Vec<serde_json::Value>> {
+    let bytes = std::fs::read(path).expect("read the recording back");
+    let mut by_topic: BTreeMap<String, Vec<serde_json::Value>> = BTreeMap::new();
+    for m in mcap::MessageStream::new(&bytes).expect("an MCAP file") {
+        let m = m.expect("a message");
+        let v = serde_json::from_slice(&m.data).expect("JSON message");
+        by_topic.entry(m.channel.topic.clone()).or_default().push(v);
+    }
+    by_topic
+}
+
+#[test]
+fn a_recording_started_after_a_station_restart_holds_the_path_so_far() {
+    // A station restarted mid-mission: its first event is the vehicle's catch-up, whose path
+    // holds looks 1 to 5, then look 6 arrives as a pose.
+    let GroundEvent::CatchUp(mut c) = catch_up(&[0.1, 0.2, 0.1, 0.3, 0.1, 0.2], 4) else {
+        unreachable!("catch_up makes a catch-up")
+    };
+    c.path = vec![0, 1, 2, 5, 4];
+    let origin = mission::grid::GeoOrigin::new(47.0, 8.0).expect("origin");
+    let path = temp_path("restart");
+    let mut fleet = Fleet::new("ground-test");
+    let mut recorder = Recorder::create(&path).expect("create the recording");
+    let (lat6, lon6) = origin.to_geo(50.0, 22.5);
+    for (t, event) in [
+        (T0, GroundEvent::CatchUp(c.clone())),
+        (T0 + 100 * MS, pose(6, 3, lat6, lon6, T0 + 90 * MS)),
+        // A second catch-up (a reconnection) locates nothing twice.
+        (T0 + 200 * MS, GroundEvent::CatchUp(c.clone())),
+    ] {
+        fleet.apply(&event).expect("event applies");
+        recorder
+            .record(&event, &fleet.vehicles["uav1"], t)
+            .expect("record");
+    }
+    recorder.finish().expect("finish");
+    let by_topic = read_back(&path);
+    std::fs::remove_file(&path).expect("remove the recording");
+    let fixes = by_topic.get("/uav1/location").cloned().unwrap_or_default();
+    let got: Vec<(f64, f64)> = fixes
+        .iter()
+        .map(|f| {
+            (
+                f["latitude"].as_f64().expect("latitude"),
+                f["longitude"].as_f64().expect("longitude"),
+            )
+        })
+        .collect();
+    // Each cell's centre (20 × 15 m cells, 3 columns), placed by the vehicle's projection.
+    let mut want: Vec<(f64, f64)> = c
+        .path
+        .iter()
+        .map(|&cell| {
+            let (col, row) = (f64::from(cell % 3), f64::from(cell / 3));
+            origin.to_geo((col + 0.5) * 20.0, (row + 0.5) * 15.0)
+        })
+        .collect();
+    want.push((lat6, lon6));
+    assert_eq!(got, want, "the path so far, then the new pose");
+    assert!(fixes[..5].iter().all(|f| f["altitude"] == 40.0));
+    assert_eq!(
+        fixes[0]["timestamp"]["sec"].as_u64(),
+        Some(T0 / 1_000_000_000)
+    );
+    let events = &by_topic["/uav1/events"];
+    assert_eq!(events.len(), 2, "both catch-ups are in the events");
+    assert_eq!(events[0]["event"], "catch-up");
+    assert_eq!(events[0]["path"], serde_json::json!([0, 1, 2, 5, 4]));
 }
 
 #[test]
