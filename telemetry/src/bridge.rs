@@ -17,7 +17,8 @@ use messages::{
     AlertEvent, Command, CommandArea, CommandError, FrameHeader, FrameRef, GroundCommand,
     MapChange, PixelFormat, SnapshotHeader,
 };
-use std::collections::{BTreeMap, VecDeque};
+use serde::{Deserialize, Serialize};
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::path::{Path, PathBuf};
 
 /// Why the vehicle side could not keep something.
@@ -37,13 +38,45 @@ pub enum BridgeError {
         /// Bytes got.
         got: usize,
     },
-    /// An alert file could not be written or read.
-    #[error("alert store {path}: {reason}")]
+    /// An alert file or the store's folder could not be written or read.
+    #[error("alert store {}: {source}", path.display())]
     Store {
         /// The file or folder.
         path: PathBuf,
-        /// Why.
-        reason: String,
+        /// The file system's error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// An alert could not be encoded as its record.
+    #[error("alert store {}: cannot encode the record: {source}", path.display())]
+    Record {
+        /// The record's file.
+        path: PathBuf,
+        /// serde_json's error.
+        #[source]
+        source: serde_json::Error,
+    },
+    /// The free space of the store's file system could not be read.
+    #[error("alert store {}: cannot read the free space: {source}", dir.display())]
+    Space {
+        /// The store's folder.
+        dir: PathBuf,
+        /// statvfs(3)'s error.
+        #[source]
+        source: nix::errno::Errno,
+    },
+    /// The alert store's file system lacks the room its bounds need.
+    #[error(
+        "alert store {}: {free} bytes free, {needed} needed (photos up to their byte bound and room for the alert records); free space there or lower the bounds",
+        dir.display()
+    )]
+    NoSpace {
+        /// The store's folder.
+        dir: PathBuf,
+        /// Bytes free for an unprivileged writer.
+        free: u64,
+        /// Bytes the store may still take.
+        needed: u64,
     },
     /// A frame could not be turned into a JPEG.
     #[error("frame {sequence} cannot be encoded: {reason}")]
@@ -323,52 +356,158 @@ pub struct CellPlace {
     pub lat_lon: Option<(f64, f64)>,
 }
 
+/// Photos the alert store keeps at most. Alert records are never dropped.
+pub const MAX_STORED_PHOTOS: usize = 256;
+/// Bytes of photos (their base64 text) the alert store keeps at most.
+pub const MAX_STORED_PHOTO_BYTES: u64 = 128 << 20;
+/// Room the free-space check keeps for alert records beyond the photos.
+pub const RECORD_RESERVE_BYTES: u64 = 16 << 20;
+
+/// How much the alert store may hold.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct StoreLimits {
+    /// Photos kept at most.
+    pub max_photos: usize,
+    /// Bytes of photos kept at most.
+    pub max_photo_bytes: u64,
+    /// Room kept for alert records beyond the photos.
+    pub record_reserve_bytes: u64,
+}
+
+impl Default for StoreLimits {
+    fn default() -> StoreLimits {
+        StoreLimits {
+            max_photos: MAX_STORED_PHOTOS,
+            max_photo_bytes: MAX_STORED_PHOTO_BYTES,
+            record_reserve_bytes: RECORD_RESERVE_BYTES,
+        }
+    }
+}
+
+/// What opening the alert store found and did.
+#[derive(Debug, Default)]
+pub struct StoreOpened {
+    /// Alert files that could not be read (path and reason), kept aside, never deleted.
+    pub unreadable: Vec<String>,
+    /// Temporaries of writes a stopped telemetry never finished, removed.
+    pub temporaries_removed: Vec<PathBuf>,
+    /// Looks whose photo was dropped to bring the store within its bounds.
+    pub photos_dropped: Vec<u64>,
+}
+
+/// An alert as the store writes it: the message and whether its photo was dropped to keep
+/// the store within its bounds.
+#[derive(Serialize)]
+struct RecordOut<'a> {
+    #[serde(flatten)]
+    alert: &'a AlertMsg,
+    photo_dropped: bool,
+}
+
+/// An alert as the store reads it back. A file of an earlier version (the bare message)
+/// reads as one whose photo was never dropped.
+#[derive(Deserialize)]
+struct RecordIn {
+    #[serde(flatten)]
+    alert: AlertMsg,
+    #[serde(default)]
+    photo_dropped: bool,
+}
+
+/// The suffix of a record's temporary, written in full before it replaces the record.
+const TEMPORARY_SUFFIX: &str = ".json.tmp";
+
 /// The alerts the ground has not answered, kept in memory and on disk (one JSON file per
 /// alert, photo included) until the planner reports the ground's verdict.
+///
+/// Photos are bounded by [`StoreLimits`] (count and bytes): past either bound the oldest
+/// stored photos are dropped, from memory and disk, while their alerts are kept. A photo
+/// larger than the whole byte bound goes out once with its alert and is not stored.
 #[derive(Debug)]
 pub struct AlertBook {
     vehicle: String,
     dir: PathBuf,
+    limits: StoreLimits,
     alerts: BTreeMap<u64, AlertMsg>,
+    dropped: BTreeSet<u64>,
     positives: BTreeMap<u64, (DetectionMsg, Option<String>)>,
 }
 
 impl AlertBook {
     /// Opens the store in `dir` (created if missing) and loads the alerts a previous
-    /// telemetry left open. An unreadable file is reported and kept aside, never deleted.
-    pub fn open(vehicle: &str, dir: &Path) -> Result<(AlertBook, Vec<String>), BridgeError> {
-        let store = |reason: String| BridgeError::Store {
+    /// telemetry left open. An unreadable file is reported and kept aside, never deleted;
+    /// the temporaries (`*.json.tmp`) of writes a stopped telemetry never finished are
+    /// removed; photos beyond `limits` are dropped, oldest first. Fails with
+    /// [`BridgeError::NoSpace`] when the folder's file system has less room free than the
+    /// photos may still take plus the records' reserve.
+    pub fn open(
+        vehicle: &str,
+        dir: &Path,
+        limits: StoreLimits,
+    ) -> Result<(AlertBook, StoreOpened), BridgeError> {
+        let io = |source| BridgeError::Store {
             path: dir.to_owned(),
-            reason,
+            source,
         };
-        std::fs::create_dir_all(dir).map_err(|e| store(e.to_string()))?;
+        std::fs::create_dir_all(dir).map_err(io)?;
+        let mut opened = StoreOpened::default();
         let mut alerts = BTreeMap::new();
-        let mut problems = Vec::new();
-        let entries = std::fs::read_dir(dir).map_err(|e| store(e.to_string()))?;
-        for entry in entries.flatten() {
-            let path = entry.path();
-            if path.extension().is_none_or(|e| e != "json") {
+        let mut dropped = BTreeSet::new();
+        for entry in std::fs::read_dir(dir).map_err(io)? {
+            let path = match entry {
+                Ok(entry) => entry.path(),
+                Err(e) => {
+                    opened.unreadable.push(format!("{}: {e}", dir.display()));
+                    continue;
+                }
+            };
+            let Some(name) = path.file_name().and_then(|n| n.to_str()) else {
+                continue;
+            };
+            if name.ends_with(TEMPORARY_SUFFIX) {
+                std::fs::remove_file(&path).map_err(|source| BridgeError::Store {
+                    path: path.clone(),
+                    source,
+                })?;
+                opened.temporaries_removed.push(path);
+                continue;
+            }
+            if !name.ends_with(".json") {
                 continue;
             }
             match std::fs::read_to_string(&path)
                 .map_err(|e| e.to_string())
-                .and_then(|t| serde_json::from_str::<AlertMsg>(&t).map_err(|e| e.to_string()))
+                .and_then(|t| serde_json::from_str::<RecordIn>(&t).map_err(|e| e.to_string()))
             {
-                Ok(a) => {
-                    alerts.insert(a.look, a);
+                Ok(record) => {
+                    if record.photo_dropped {
+                        dropped.insert(record.alert.look);
+                    }
+                    alerts.insert(record.alert.look, record.alert);
                 }
-                Err(e) => problems.push(format!("{}: {e}", path.display())),
+                Err(e) => opened.unreadable.push(format!("{}: {e}", path.display())),
             }
         }
-        Ok((
-            AlertBook {
-                vehicle: vehicle.to_owned(),
-                dir: dir.to_owned(),
-                alerts,
-                positives: BTreeMap::new(),
-            },
-            problems,
-        ))
+        opened.temporaries_removed.sort();
+        let mut book = AlertBook {
+            vehicle: vehicle.to_owned(),
+            dir: dir.to_owned(),
+            limits,
+            alerts,
+            dropped,
+            positives: BTreeMap::new(),
+        };
+        for look in book.beyond_bounds(None) {
+            book.drop_photo(look)?;
+            opened.photos_dropped.push(look);
+        }
+        book.check_space()?;
+        Ok((book, opened))
+    }
+
+    /// Whether the photo of the alert of `look` was dropped to keep the store within bounds.
+    pub fn photo_dropped(&self, look: u64) -> bool {
+        self.dropped.contains(&look)
     }
 
     /// Alerts still open, oldest first.
@@ -392,7 +531,9 @@ impl AlertBook {
     }
 
     /// Applies the planner's word on an alert; returns the alert message to publish. An
-    /// open alert is written to disk before it is returned, a closed one removed.
+    /// open alert is written to disk before it is returned, a closed one removed. A new
+    /// alert's photo is returned in full; the store then drops the oldest other photos
+    /// past its bounds.
     pub fn planner_event(
         &mut self,
         event: &AlertEvent,
@@ -437,28 +578,178 @@ impl AlertBook {
             }
         };
         alert.state = state;
-        let file = self.dir.join(format!("look-{}.json", event.look));
-        let store = |reason: String| BridgeError::Store {
-            path: file.clone(),
-            reason,
-        };
+        let look = event.look;
         if state.is_open() {
-            let text = serde_json::to_string(&alert).map_err(|e| store(e.to_string()))?;
-            let tmp = file.with_extension("json.tmp");
-            std::fs::write(&tmp, text).map_err(|e| store(e.to_string()))?;
-            std::fs::rename(&tmp, &file).map_err(|e| store(e.to_string()))?;
-            self.alerts.insert(event.look, alert.clone());
+            let mut stored = alert.clone();
+            let mut dropped = self.dropped.contains(&look);
+            let too_big = stored
+                .jpeg_base64
+                .as_ref()
+                .filter(|photo| !self.photo_fits(photo))
+                .map(String::len);
+            if let Some(len) = too_big {
+                tracing::warn!(
+                    "alert store: the photo of look {look} ({len} bytes) exceeds the bounds ({} photos, {} bytes); it is sent once and not stored",
+                    self.limits.max_photos,
+                    self.limits.max_photo_bytes
+                );
+                stored.jpeg_base64 = None;
+                dropped = true;
+            }
+            write_record(&self.record_path(look), &stored, dropped)?;
+            if dropped {
+                self.dropped.insert(look);
+            }
+            self.alerts.insert(look, stored);
+            // The new alert is on disk: only now make room, so a failed write costs no photo.
+            for old in self.beyond_bounds(Some(look)) {
+                match self.drop_photo(old) {
+                    Ok(()) => tracing::info!(
+                        "alert store: dropped the photo of look {old} to keep within its bounds; the alert is kept"
+                    ),
+                    Err(e) => {
+                        tracing::warn!("alert store: {e}; the photo is kept for now");
+                        break;
+                    }
+                }
+            }
         } else {
-            self.alerts.remove(&event.look);
+            self.alerts.remove(&look);
+            self.dropped.remove(&look);
+            let file = self.record_path(look);
             match std::fs::remove_file(&file) {
                 Ok(()) => {}
                 Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
-                Err(e) => return Err(store(e.to_string())),
+                Err(source) => return Err(BridgeError::Store { path: file, source }),
             }
         }
-        self.positives.remove(&event.look);
+        self.positives.remove(&look);
         Ok(Some(alert))
     }
+
+    /// The file of the alert of `look`.
+    fn record_path(&self, look: u64) -> PathBuf {
+        self.dir.join(format!("look-{look}.json"))
+    }
+
+    /// Whether a photo of this base64 text can be stored at all.
+    fn photo_fits(&self, photo: &str) -> bool {
+        self.limits.max_photos > 0 && photo.len() as u64 <= self.limits.max_photo_bytes
+    }
+
+    /// Bytes of the stored photos.
+    fn photo_bytes(&self) -> u64 {
+        self.alerts
+            .values()
+            .filter_map(|a| a.jpeg_base64.as_ref())
+            .map(|p| p.len() as u64)
+            .sum()
+    }
+
+    /// The looks whose photos must go, oldest first, to bring the store within its bounds,
+    /// never `keep`'s.
+    fn beyond_bounds(&self, keep: Option<u64>) -> Vec<u64> {
+        let photos: Vec<(u64, u64)> = self
+            .alerts
+            .iter()
+            .filter_map(|(look, a)| a.jpeg_base64.as_ref().map(|p| (*look, p.len() as u64)))
+            .collect();
+        let mut count = photos.len();
+        let mut bytes: u64 = photos.iter().map(|(_, len)| len).sum();
+        let mut out = Vec::new();
+        for (look, len) in photos {
+            if count <= self.limits.max_photos && bytes <= self.limits.max_photo_bytes {
+                break;
+            }
+            if Some(look) == keep {
+                continue;
+            }
+            out.push(look);
+            count -= 1;
+            bytes -= len;
+        }
+        out
+    }
+
+    /// Rewrites the alert of `look` without its photo, then forgets the photo.
+    fn drop_photo(&mut self, look: u64) -> Result<(), BridgeError> {
+        let Some(alert) = self.alerts.get(&look) else {
+            return Ok(());
+        };
+        let bare = AlertMsg {
+            jpeg_base64: None,
+            ..alert.clone()
+        };
+        write_record(&self.record_path(look), &bare, true)?;
+        self.alerts.insert(look, bare);
+        self.dropped.insert(look);
+        Ok(())
+    }
+
+    /// Refuses a store whose file system lacks the room the photos may still take plus the
+    /// records' reserve.
+    fn check_space(&self) -> Result<(), BridgeError> {
+        let stat = nix::sys::statvfs::statvfs(self.dir.as_path()).map_err(|source| {
+            BridgeError::Space {
+                dir: self.dir.clone(),
+                source,
+            }
+        })?;
+        // Blocks free to an unprivileged writer, in fragments (statvfs's unit); both are
+        // `u64` on 64-bit Linux, narrower on some 32-bit targets, hence the casts.
+        let free = (stat.blocks_available() as u64).saturating_mul(stat.fragment_size() as u64);
+        let needed = self
+            .limits
+            .max_photo_bytes
+            .saturating_add(self.limits.record_reserve_bytes)
+            .saturating_sub(self.photo_bytes());
+        if free < needed {
+            return Err(BridgeError::NoSpace {
+                dir: self.dir.clone(),
+                free,
+                needed,
+            });
+        }
+        tracing::debug!(
+            "alert store {}: {free} bytes free, {needed} needed",
+            self.dir.display()
+        );
+        Ok(())
+    }
+}
+
+/// Writes an alert's record in full to a temporary, flushed to disk, then puts it in place,
+/// so a reader finds the old record or the new one, never half of one. A failed write
+/// leaves no temporary behind.
+fn write_record(file: &Path, alert: &AlertMsg, photo_dropped: bool) -> Result<(), BridgeError> {
+    let text = serde_json::to_vec(&RecordOut {
+        alert,
+        photo_dropped,
+    })
+    .map_err(|source| BridgeError::Record {
+        path: file.to_owned(),
+        source,
+    })?;
+    let mut tmp = file.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = PathBuf::from(tmp);
+    let written = (|| {
+        let mut f = std::fs::File::create(&tmp)?;
+        std::io::Write::write_all(&mut f, &text)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, file)
+    })();
+    written.map_err(|source| {
+        match std::fs::remove_file(&tmp) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => tracing::warn!("alert store: cannot remove {}: {e}", tmp.display()),
+        }
+        BridgeError::Store {
+            path: file.to_owned(),
+            source,
+        }
+    })
 }
 
 /// The area a command's numbers must fit.
@@ -709,22 +1000,12 @@ mod tests {
         assert!(check_command(&zero, &bounds(), now).is_err());
     }
 
-    #[test]
-    fn open_alerts_survive_a_restart_and_closed_ones_are_gone() {
-        let dir = std::env::temp_dir().join(format!("alert-book-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        let place = CellPlace {
-            x_m: 10.0,
-            y_m: 20.0,
-            lat_lon: None,
-        };
-        let (mut book, problems) = AlertBook::open("v", &dir).expect("open");
-        assert!(problems.is_empty());
-        let det = DetectionMsg {
+    fn detection(look: u64, cell: u32) -> DetectionMsg {
+        DetectionMsg {
             vehicle: "v".into(),
-            frame_sequence: 5,
-            look: 4,
-            cell: 8,
+            frame_sequence: look + 1,
+            look,
+            cell,
             score: 0.9,
             threshold: 0.5,
             positive: true,
@@ -733,35 +1014,222 @@ mod tests {
             tile: [0, 0, 8, 8],
             detector_ms: 1.0,
             detected_unix_ns: 1,
-        };
-        book.positive(det, Some(vec![0xFF, 0xD8]));
-        let event = |look, state: AlertCode| AlertEvent {
+        }
+    }
+
+    fn event(look: u64, cell: u32, state: AlertCode) -> AlertEvent {
+        AlertEvent {
             look,
             time_s: 3.0,
             version: WIRE_VERSION,
             state: state as u32,
-            cell: 8,
+            cell,
             reserved: 0,
-        };
+        }
+    }
+
+    const PLACE: CellPlace = CellPlace {
+        x_m: 10.0,
+        y_m: 20.0,
+        lat_lon: None,
+    };
+
+    /// Opens alert `look` (cell `look`) with a photo of `bytes` bytes (`4·⌈bytes/3⌉` in
+    /// base64); returns the alert as published.
+    fn open_with_photo(book: &mut AlertBook, look: u64, bytes: usize) -> AlertMsg {
+        book.positive(detection(look, look as u32), Some(vec![7u8; bytes]));
+        book.planner_event(&event(look, look as u32, AlertCode::Open), PLACE)
+            .expect("stored")
+            .expect("an alert")
+    }
+
+    fn limits(max_photos: usize, max_photo_bytes: u64) -> StoreLimits {
+        StoreLimits {
+            max_photos,
+            max_photo_bytes,
+            record_reserve_bytes: 0,
+        }
+    }
+
+    /// The looks whose alert still has its photo.
+    fn with_photo(book: &AlertBook) -> Vec<u64> {
+        book.open_alerts()
+            .iter()
+            .filter(|a| a.jpeg_base64.is_some())
+            .map(|a| a.look)
+            .collect()
+    }
+
+    fn looks(book: &AlertBook) -> Vec<u64> {
+        book.open_alerts().iter().map(|a| a.look).collect()
+    }
+
+    #[test]
+    fn open_alerts_survive_a_restart_and_closed_ones_are_gone() {
+        let tmp = testkit::TempDir::new("alert-book");
+        let dir = tmp.join("alerts");
+        let (mut book, opened) = AlertBook::open("v", &dir, StoreLimits::default()).expect("open");
+        assert!(opened.unreadable.is_empty());
+        book.positive(detection(4, 8), Some(vec![0xFF, 0xD8]));
         let a = book
-            .planner_event(&event(4, AlertCode::Open), place)
+            .planner_event(&event(4, 8, AlertCode::Open), PLACE)
             .expect("stored")
             .expect("an alert");
         assert_eq!(a.score, 0.9);
         assert!(a.jpeg_base64.is_some());
-        book.planner_event(&event(6, AlertCode::Deferred), place)
+        book.planner_event(&event(6, 8, AlertCode::Deferred), PLACE)
             .expect("stored");
         drop(book);
-        let (mut book, _) = AlertBook::open("v", &dir).expect("reopen");
+        let (mut book, _) = AlertBook::open("v", &dir, StoreLimits::default()).expect("reopen");
         let open = book.open_alerts();
         assert_eq!(open.iter().map(|a| a.look).collect::<Vec<_>>(), vec![4, 6]);
         assert_eq!(open[0].jpeg_base64, a.jpeg_base64, "the photo is kept");
-        book.planner_event(&event(4, AlertCode::Rejected), place)
+        book.planner_event(&event(4, 8, AlertCode::Rejected), PLACE)
             .expect("closed");
         drop(book);
-        let (book, _) = AlertBook::open("v", &dir).expect("reopen");
+        let (book, _) = AlertBook::open("v", &dir, StoreLimits::default()).expect("reopen");
         assert_eq!(book.open_alerts().len(), 1);
-        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn past_its_bounds_the_store_drops_the_oldest_photos_and_keeps_every_alert() {
+        let tmp = testkit::TempDir::new("alert-bounds");
+        let dir = tmp.join("alerts");
+        // Count: two photos at most. Each photo is 300 bytes, 400 in base64.
+        let (mut book, _) = AlertBook::open("v", &dir, limits(2, 1 << 20)).expect("open");
+        for look in 1..=3 {
+            let sent = open_with_photo(&mut book, look, 300);
+            assert!(
+                sent.jpeg_base64.is_some(),
+                "look {look} goes out with its photo"
+            );
+        }
+        assert_eq!(looks(&book), vec![1, 2, 3], "no alert is lost");
+        assert_eq!(with_photo(&book), vec![2, 3], "the oldest photo goes first");
+        assert!(book.photo_dropped(1) && !book.photo_dropped(2));
+        let on_disk = std::fs::read_to_string(dir.join("look-1.json")).expect("look 1 kept");
+        assert!(!on_disk.contains("jpeg_base64\":\""), "{on_disk}");
+        assert!(on_disk.contains("\"photo_dropped\":true"), "{on_disk}");
+        drop(book);
+
+        // Bytes: 1,000 at most. Reopened, the two photos (800) fit; a third of 800 does not
+        // with both, so the two oldest go; one larger than the whole budget is never stored
+        // and evicts nothing, though it is still sent once.
+        let (mut book, opened) = AlertBook::open("v", &dir, limits(10, 1000)).expect("reopen");
+        assert!(opened.photos_dropped.is_empty());
+        assert!(book.photo_dropped(1), "the mark survives a restart");
+        assert_eq!(with_photo(&book), vec![2, 3]);
+        open_with_photo(&mut book, 4, 600);
+        assert_eq!(with_photo(&book), vec![4]);
+        let huge = open_with_photo(&mut book, 5, 2000);
+        assert!(huge.jpeg_base64.is_some(), "sent with its photo");
+        assert_eq!(with_photo(&book), vec![4], "nothing evicted for it");
+        assert!(book.photo_dropped(5));
+        assert_eq!(looks(&book), vec![1, 2, 3, 4, 5]);
+        drop(book);
+
+        // A store left larger than the bounds (an earlier version's) is brought within them.
+        let (book, opened) = AlertBook::open("v", &dir, limits(0, 1000)).expect("reopen");
+        assert_eq!(opened.photos_dropped, vec![4]);
+        assert!(with_photo(&book).is_empty());
+        assert_eq!(looks(&book), vec![1, 2, 3, 4, 5]);
+        assert!(
+            !std::fs::read_to_string(dir.join("look-4.json"))
+                .expect("look 4 kept")
+                .contains("jpeg_base64\":\"")
+        );
+        let files = std::fs::read_dir(&dir).expect("list").count();
+        assert_eq!(files, 5, "one file per alert, nothing else");
+    }
+
+    #[test]
+    fn a_record_of_the_earlier_format_opens_with_its_photo_and_counts_against_the_bounds() {
+        let tmp = testkit::TempDir::new("alert-old-format");
+        let dir = tmp.join("alerts");
+        let (mut book, _) = AlertBook::open("v", &dir, StoreLimits::default()).expect("open");
+        let old = open_with_photo(&mut book, 2, 300);
+        let newer = open_with_photo(&mut book, 3, 300);
+        drop(book);
+        // The bare message, as a telemetry before the bounds wrote it.
+        let bare = serde_json::to_string(&old).expect("encode");
+        std::fs::write(dir.join("look-2.json"), bare).expect("write the old record");
+        let (book, opened) = AlertBook::open("v", &dir, limits(1, 1 << 20)).expect("reopen");
+        assert!(opened.unreadable.is_empty(), "{:?}", opened.unreadable);
+        assert_eq!(opened.photos_dropped, vec![2], "the older photo goes");
+        assert!(!book.photo_dropped(3));
+        assert_eq!(book.open_alerts()[1], newer, "the newer alert is as sent");
+        assert_eq!(looks(&book), vec![2, 3]);
+    }
+
+    #[test]
+    fn stale_temporaries_are_removed_when_the_store_opens() {
+        let tmp = testkit::TempDir::new("alert-tmp");
+        let dir = tmp.join("alerts");
+        let (mut book, _) = AlertBook::open("v", &dir, StoreLimits::default()).expect("open");
+        open_with_photo(&mut book, 3, 10);
+        drop(book);
+        // A telemetry killed in the middle of a write leaves its temporary half written.
+        let stale = dir.join("look-7.json.tmp");
+        std::fs::write(&stale, "{\"vehicle\":\"v\",\"lo").expect("write temporary");
+        let other = dir.join("notes.txt");
+        std::fs::write(&other, "not the store's").expect("write other file");
+        let (book, opened) = AlertBook::open("v", &dir, StoreLimits::default()).expect("reopen");
+        assert_eq!(opened.temporaries_removed, vec![stale.clone()]);
+        assert!(!stale.exists(), "the temporary is gone");
+        assert!(
+            other.exists(),
+            "files that are not the store's are left alone"
+        );
+        assert!(opened.unreadable.is_empty(), "{:?}", opened.unreadable);
+        assert_eq!(looks(&book), vec![3]);
+    }
+
+    #[test]
+    fn a_failed_write_leaves_no_temporary_behind() {
+        let tmp = testkit::TempDir::new("alert-failed-write");
+        let dir = tmp.join("alerts");
+        let (mut book, _) = AlertBook::open("v", &dir, StoreLimits::default()).expect("open");
+        // The alert's file cannot be replaced (a folder stands in its place).
+        std::fs::create_dir(dir.join("look-4.json")).expect("block the file");
+        book.positive(detection(4, 4), Some(vec![1; 10]));
+        let err = book
+            .planner_event(&event(4, 4, AlertCode::Open), PLACE)
+            .expect_err("the write cannot succeed");
+        assert!(err.to_string().contains("look-4.json"), "{err}");
+        assert!(
+            !dir.join("look-4.json.tmp").exists(),
+            "the temporary is left"
+        );
+    }
+
+    #[test]
+    fn a_store_without_room_for_its_bounds_is_refused_naming_the_folder_and_the_bytes() {
+        let tmp = testkit::TempDir::new("alert-space");
+        let dir = tmp.join("alerts");
+        let greedy = StoreLimits {
+            max_photos: 10,
+            max_photo_bytes: u64::MAX / 4,
+            record_reserve_bytes: 1 << 20,
+        };
+        let err = AlertBook::open("v", &dir, greedy).expect_err("no disk holds that much");
+        let text = err.to_string();
+        let BridgeError::NoSpace {
+            dir: named,
+            free,
+            needed,
+        } = err
+        else {
+            panic!("expected NoSpace, got {text}");
+        };
+        assert_eq!(named, dir);
+        assert_eq!(needed, u64::MAX / 4 + (1 << 20));
+        assert!(free < needed);
+        assert!(text.contains(&dir.display().to_string()), "{text}");
+        assert!(text.contains(&format!("{free} bytes free")), "{text}");
+        assert!(text.contains(&format!("{needed} needed")), "{text}");
+        let (book, _) = AlertBook::open("v", &dir, StoreLimits::default())
+            .expect("the shipped bounds fit a test machine's disk");
+        assert!(book.open_alerts().is_empty());
     }
 
     #[test]

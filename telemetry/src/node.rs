@@ -9,8 +9,8 @@
 //! iceoryx2 port stays on the stage's own thread.
 
 use crate::bridge::{
-    AlertBook, BridgeError, CellPlace, CommandBounds, FrameStore, MapMirror, check_command,
-    jpeg_with_tile,
+    AlertBook, BridgeError, CellPlace, CommandBounds, FrameStore, MapMirror, StoreLimits,
+    check_command, jpeg_with_tile,
 };
 use groundlink::keys::{Topic, alive_key, key};
 use groundlink::session::{SessionError, open_session};
@@ -275,9 +275,22 @@ impl Telemetry {
         let grid = mission.grid()?;
         let ports = Ports::open(link)?;
         let publishers = Publishers::declare(&session, &cfg.prefix, &vehicle)?;
-        let (book, problems) = AlertBook::open(&vehicle, &mission.output.alerts())?;
-        for p in problems {
+        let (book, opened) =
+            AlertBook::open(&vehicle, &mission.output.alerts(), StoreLimits::default())?;
+        for p in opened.unreadable {
             tracing::warn!("alert store: kept aside an unreadable alert: {p}");
+        }
+        for t in opened.temporaries_removed {
+            tracing::info!(
+                "alert store: removed {}, left by a write that never finished",
+                t.display()
+            );
+        }
+        if !opened.photos_dropped.is_empty() {
+            tracing::warn!(
+                "alert store: dropped the photos of looks {:?} to keep within its bounds; their alerts are kept",
+                opened.photos_dropped
+            );
         }
         let shared = Arc::new(Mutex::new(Shared {
             vehicle: vehicle.clone(),
