@@ -5,6 +5,7 @@
 //! This is the domain part: no I/O. The zenoh side ([`crate::link`]) feeds it
 //! [`GroundEvent`]s; the web page, the status line, the JSON log and the MCAP recorder read it.
 
+use crate::health::LinkHealth;
 use base64::Engine;
 use groundlink::unix_ms;
 use groundlink::wire::{
@@ -121,6 +122,9 @@ pub struct VehicleState {
     pub last_detection: Option<DetectionMsg>,
     /// The map misses deltas (or was never received): a catch-up is due.
     pub needs_catch_up: bool,
+    /// When the station last heard from the vehicle (any message, a stage appearing, a
+    /// catch-up), Unix milliseconds; `None` before it was ever heard.
+    pub last_heard_unix_ms: Option<u64>,
 }
 
 impl VehicleState {
@@ -249,6 +253,8 @@ pub struct Fleet {
     pub vehicles: BTreeMap<String, VehicleState>,
     /// Commands sent and not yet answered, by id.
     pub pending: BTreeMap<u64, PendingCommand>,
+    /// The station's link: peers, refusals.
+    pub link: LinkHealth,
     next_id: u64,
     station: String,
 }
@@ -274,6 +280,10 @@ impl Fleet {
     /// Applies one event; a catch-up that cannot be used is refused with the reason.
     pub fn apply(&mut self, event: &GroundEvent) -> Result<(), CatchUpError> {
         let v = self.vehicle_mut(event.vehicle());
+        // A stage's token withdrawn is zenoh's news (the link dropped), not the vehicle's.
+        if !matches!(event, GroundEvent::Stage { alive: false, .. }) {
+            v.last_heard_unix_ms = Some(unix_ms());
+        }
         match event {
             GroundEvent::Pose(p) => v.pose = Some(p.clone()),
             GroundEvent::Status(s) => {
@@ -345,36 +355,47 @@ impl Fleet {
         self.pending.values().cloned().collect()
     }
 
-    /// One status line per vehicle, for the terminal.
-    pub fn status_lines(&self) -> Vec<String> {
+    /// Whether some vehicle has been heard.
+    pub fn heard_any(&self) -> bool {
         self.vehicles
             .values()
-            .map(|v| {
-                let stages: Vec<String> = v
-                    .stages
-                    .iter()
-                    .map(|(s, alive)| format!("{s}{}", if *alive { "+" } else { "-" }))
-                    .collect();
-                let status = match &v.status {
-                    Some(s) => format!(
-                        "{} look {} t {:.0} s E {:.0} kJ searched {:.1}% false alarms {}",
-                        s.state.name(),
-                        s.looks,
-                        s.time_s,
-                        s.energy_j / 1e3,
-                        100.0 * s.searched,
-                        s.false_alarms
-                    ),
-                    None => "no status yet".into(),
-                };
-                format!(
-                    "{}: {status} | open alerts {} | {}",
-                    v.vehicle,
-                    v.open_alerts().count(),
-                    stages.join(" ")
-                )
-            })
-            .collect()
+            .any(|v| v.last_heard_unix_ms.is_some())
+    }
+
+    /// The terminal's lines: the link's, then one per vehicle with when it was last heard.
+    pub fn status_lines(&self) -> Vec<String> {
+        let now = unix_ms();
+        let link = std::iter::once(self.link.line());
+        link.chain(self.vehicles.values().map(|v| {
+            let heard = match v.last_heard_unix_ms {
+                Some(t) => format!("heard {:.1} s ago", now.saturating_sub(t) as f64 / 1e3),
+                None => "never heard".to_owned(),
+            };
+            let stages: Vec<String> = v
+                .stages
+                .iter()
+                .map(|(s, alive)| format!("{s}{}", if *alive { "+" } else { "-" }))
+                .collect();
+            let status = match &v.status {
+                Some(s) => format!(
+                    "{} look {} t {:.0} s E {:.0} kJ searched {:.1}% false alarms {}",
+                    s.state.name(),
+                    s.looks,
+                    s.time_s,
+                    s.energy_j / 1e3,
+                    100.0 * s.searched,
+                    s.false_alarms
+                ),
+                None => "no status yet".into(),
+            };
+            format!(
+                "{}: {heard} | {status} | open alerts {} | {}",
+                v.vehicle,
+                v.open_alerts().count(),
+                stages.join(" ")
+            )
+        }))
+        .collect()
     }
 }
 

@@ -5,10 +5,12 @@
 //! kept apart from how it is fed: [`link`] is its zenoh side (subscriptions, catch-ups, commands
 //! resent until answered), [`web`] its local web page and JSON API, [`record`] writes the
 //! picture to MCAP for Foxglove, and [`plan`] exports a vehicle's search as a QGroundControl
-//! plan. What travels, and how sessions are secured, is the `groundlink` crate's.
+//! plan; [`health`] says whether the station has a link, to whom, and what was refused;
+//! [`geo`] places a vehicle's cells on the Earth. What travels, and how sessions are secured, is the `groundlink` crate's.
 
 pub mod fleet;
 pub mod geo;
+pub mod health;
 pub mod link;
 pub mod plan;
 pub mod record;

@@ -172,6 +172,14 @@ impl GroundLink {
         })
     }
 
+    /// The zenoh ids of the routers and peers the session is connected to now.
+    pub fn peers(&self) -> Vec<String> {
+        let info = self.session.info();
+        let mut out: Vec<String> = info.routers_zid().wait().map(|z| z.to_string()).collect();
+        out.extend(info.peers_zid().wait().map(|z| z.to_string()));
+        out
+    }
+
     /// Asks `vehicle` for its whole state; waits at most `timeout`.
     pub fn catch_up(&self, vehicle: &str, timeout: Duration) -> Result<CatchUp, LinkError> {
         let bad = |reason: String| LinkError::CatchUp {

@@ -7,12 +7,13 @@
 use anyhow::{Context, bail};
 use clap::{Args as ClapArgs, Parser, Subcommand};
 use ground::fleet::{Fleet, GroundEvent};
+use ground::health::{LinkHealth, RefusalLayer, RefusalLog};
 use ground::link::{GroundLink, GroundSettings};
 use ground::plan::PlanError;
 use ground::record::Recorder;
 use groundlink::keys::DEFAULT_PREFIX;
-use groundlink::unix_ns;
 use groundlink::wire::{CommandKind, MissionState, PriorMsg, ReplyOutcome};
+use groundlink::{unix_ms, unix_ns};
 use mission::TlsConfig;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -77,6 +78,10 @@ struct Follow {
     /// Stop once every vehicle seen has ended its mission.
     #[arg(long)]
     until_done: bool,
+    /// Fail (exit 1, with the link's state and the refusals seen) when no vehicle has been
+    /// heard within this many seconds of the start.
+    #[arg(long)]
+    wait_s: Option<f64>,
     /// Record the mission's telemetry to this MCAP file (Foxglove schemas).
     #[arg(long)]
     record: Option<PathBuf>,
@@ -156,6 +161,7 @@ fn parse_kind(kind: &str) -> anyhow::Result<CommandKind> {
 
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
+    let refusals = init_logging();
     let c = &cli.connection;
     match &cli.command {
         Some(Command::Router { listen }) => router(c, listen),
@@ -188,7 +194,7 @@ fn main() -> anyhow::Result<()> {
             };
             send(c, vehicle, kind, alert, prior, *timeout_s)
         }
-        None => follow(c, &cli.follow),
+        None => follow(c, &cli.follow, refusals),
     }
 }
 
@@ -202,7 +208,7 @@ fn router(c: &Connection, listen: &[String]) -> anyhow::Result<()> {
         s.access_control.as_deref(),
     )
     .context("starting the router")?;
-    eprintln!("zenoh router listening on {listen:?}; Ctrl-C stops it");
+    tracing::info!("zenoh router listening on {listen:?}; Ctrl-C stops it");
     let stop = stop_flag()?;
     while !stop.load(Ordering::SeqCst) {
         std::thread::sleep(Duration::from_millis(100));
@@ -265,7 +271,7 @@ impl Outputs<'_> {
     /// Applies `e` to the picture, then prints and records it.
     fn take(&mut self, fleet: &mut Fleet, e: &GroundEvent) -> anyhow::Result<()> {
         if let Err(err) = fleet.apply(e) {
-            eprintln!("ground: {err}");
+            tracing::warn!("{err}");
             return Ok(());
         }
         if self.follow.json {
@@ -288,11 +294,11 @@ impl Outputs<'_> {
                 Ok(plan) => {
                     let path = dir.join(format!("{}.plan", v.vehicle));
                     if let Err(e) = ground::plan::write_plan(&path, &plan) {
-                        eprintln!("ground: {e}");
+                        tracing::warn!("{e}");
                     }
                 }
                 Err(PlanError::Empty { .. } | PlanError::NoGrid { .. }) => {}
-                Err(e) => eprintln!("ground: no plan: {e}"),
+                Err(e) => tracing::warn!("no plan: {e}"),
             }
         }
     }
@@ -304,9 +310,12 @@ fn lock(fleet: &Mutex<Fleet>) -> anyhow::Result<std::sync::MutexGuard<'_, Fleet>
         .map_err(|_| anyhow::anyhow!("the fleet's lock is poisoned"))
 }
 
-fn follow(c: &Connection, f: &Follow) -> anyhow::Result<()> {
-    let link = GroundLink::open(&settings(c, &c.mode, &c.listen)).context("opening zenoh")?;
-    let fleet = Arc::new(Mutex::new(Fleet::new(&c.name)));
+fn follow(c: &Connection, f: &Follow, refusals: RefusalLog) -> anyhow::Result<()> {
+    let s = settings(c, &c.mode, &c.listen);
+    let link = GroundLink::open(&s).context("opening zenoh")?;
+    let mut station = Fleet::new(&c.name);
+    station.link = LinkHealth::new(&s.mode, &s.connect, &s.listen);
+    let fleet = Arc::new(Mutex::new(station));
     let stop = stop_flag()?;
     if let Some(dir) = &f.plan_dir {
         std::fs::create_dir_all(dir)
@@ -319,26 +328,11 @@ fn follow(c: &Connection, f: &Follow) -> anyhow::Result<()> {
             None => None,
         },
     };
-    let _web = match f.http {
-        Some(addr) => {
-            let sender = link.sender();
-            let sink: ground::web::CommandSink = Arc::new(move |vehicle, command| {
-                if let Err(e) = sender.send(vehicle, &command) {
-                    eprintln!("ground: {e}");
-                }
-            });
-            let web = ground::web::serve(addr, fleet.clone(), sink)
-                .with_context(|| format!("serving the web page on {addr}"))?;
-            eprintln!("ground: the live page is at {}", web.url());
-            Some(web)
-        }
-        None => None,
-    };
+    let _web = serve_page(f, &link, &fleet)?;
+    let mut watch = LinkWatch::new(refusals);
+    watch.check(&link, &mut *lock(&fleet)?, f.json, true)?;
     let started = Instant::now();
-    let mut last_line = Instant::now();
-    let mut last_resend = Instant::now();
-    let mut last_plan = Instant::now();
-    let mut last_catch_up: std::collections::BTreeMap<String, Instant> = Default::default();
+    let mut timers = Timers::new();
     loop {
         if stop.load(Ordering::SeqCst)
             || f.duration_s
@@ -346,78 +340,40 @@ fn follow(c: &Connection, f: &Follow) -> anyhow::Result<()> {
         {
             break;
         }
-        let events = link.events(Duration::from_millis(100));
-        let due: Vec<String> = {
-            let mut fl = lock(&fleet)?;
-            for e in events {
-                match e {
-                    Err(err) => eprintln!("ground: {err}"),
-                    Ok(e) => {
-                        if let GroundEvent::Stage {
-                            stage,
-                            alive: true,
-                            vehicle,
-                        } = &e
-                        {
-                            // Telemetry (re)appeared: what it had may have changed meanwhile.
-                            if stage == "telemetry" {
-                                fl.vehicle_mut(vehicle).needs_catch_up = true;
-                            }
-                        }
-                        out.take(&mut fl, &e)?;
-                    }
-                }
-            }
-            fl.vehicles
-                .values()
-                .filter(|v| v.needs_catch_up)
-                .map(|v| v.vehicle.clone())
-                .filter(|v| {
-                    last_catch_up
-                        .get(v)
-                        .is_none_or(|t| t.elapsed() >= Duration::from_secs(1))
-                })
-                .collect()
-        };
+        let due = take_events(&link, &fleet, &mut out, &mut timers)?;
         for vehicle in due {
-            last_catch_up.insert(vehicle.clone(), Instant::now());
+            timers.last_catch_up.insert(vehicle.clone(), Instant::now());
             match link.catch_up(&vehicle, Duration::from_secs(5)) {
                 Ok(c) => out.take(&mut *lock(&fleet)?, &GroundEvent::CatchUp(c))?,
-                Err(err) => eprintln!("ground: {err}"),
+                Err(err) => tracing::warn!("{err}"),
             }
         }
-        if last_resend.elapsed() >= Duration::from_secs(1) {
-            last_resend = Instant::now();
-            let pending = lock(&fleet)?.to_resend(Duration::from_secs(60));
-            for p in pending {
-                if let Err(err) = link.send(&p.vehicle, &p.command) {
-                    eprintln!("ground: {err}");
-                }
+        resend(&link, &fleet, &mut timers)?;
+        let mut fl = lock(&fleet)?;
+        watch.check(&link, &mut fl, f.json, false)?;
+        if let Some(wait) = f.wait_s.filter(|w| started.elapsed().as_secs_f64() >= *w) {
+            if !fl.heard_any() {
+                bail!("no vehicle heard within {wait} s; {}", refusal_summary(&fl));
             }
         }
-        let fl = lock(&fleet)?;
-        if !f.json && last_line.elapsed() >= Duration::from_secs(1) {
-            last_line = Instant::now();
+        if !f.json && timers.line.elapsed() >= Duration::from_secs(1) {
+            timers.line = Instant::now();
             for line in fl.status_lines() {
                 eprintln!("{line}");
             }
         }
-        if last_plan.elapsed() >= Duration::from_secs(5) {
-            last_plan = Instant::now();
+        if timers.plan.elapsed() >= Duration::from_secs(5) {
+            timers.plan = Instant::now();
             out.write_plans(&fl);
         }
-        if f.until_done
-            && !fl.vehicles.is_empty()
-            && fl.vehicles.values().all(|v| {
-                v.status
-                    .as_ref()
-                    .is_some_and(|s| s.state != MissionState::Running)
-            })
-        {
+        if f.until_done && all_done(&fl) {
             break;
         }
     }
     out.write_plans(&*lock(&fleet)?);
+    if f.json {
+        println!("{}", serde_json::to_string(&link_json(&*lock(&fleet)?))?);
+    }
     if let Some(r) = out.recorder.take() {
         let summary = r.finish().context("finishing the recording")?;
         eprintln!(
@@ -427,6 +383,213 @@ fn follow(c: &Connection, f: &Follow) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+/// Logs to stderr through `tracing` (`RUST_LOG`, by default `info` and zenoh's errors),
+/// and watches zenoh's own log for refused links and messages.
+fn init_logging() -> RefusalLog {
+    use tracing_subscriber::prelude::*;
+    let refusals = RefusalLog::new();
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=error"));
+    let fmt = tracing_subscriber::fmt::layer()
+        .with_writer(std::io::stderr)
+        .with_filter(filter);
+    let watch = RefusalLayer::new(refusals.clone()).with_filter(RefusalLayer::targets());
+    // Only fails when a subscriber is set already, which then logs instead.
+    let _ = tracing_subscriber::registry()
+        .with(fmt)
+        .with(watch)
+        .try_init();
+    refusals
+}
+
+/// The link's state in one sentence, with its latest refusals.
+fn refusal_summary(fleet: &Fleet) -> String {
+    let mut s = fleet.link.line();
+    if fleet.link.refusals.len() > 1 {
+        let all: Vec<String> = fleet.link.refusals.iter().map(|r| r.line()).collect();
+        s.push_str(&format!("; refusals: {}", all.join("; ")));
+    }
+    s
+}
+
+fn all_done(fleet: &Fleet) -> bool {
+    !fleet.vehicles.is_empty()
+        && fleet.vehicles.values().all(|v| {
+            v.status
+                .as_ref()
+                .is_some_and(|s| s.state != MissionState::Running)
+        })
+}
+
+/// When the follow loop last did each of its periodic things.
+struct Timers {
+    line: Instant,
+    resend: Instant,
+    plan: Instant,
+    last_catch_up: std::collections::BTreeMap<String, Instant>,
+}
+
+impl Timers {
+    fn new() -> Timers {
+        Timers {
+            line: Instant::now(),
+            resend: Instant::now(),
+            plan: Instant::now(),
+            last_catch_up: Default::default(),
+        }
+    }
+}
+
+/// Serves the page when `--http` asks for it; its commands go out over the link.
+fn serve_page(
+    f: &Follow,
+    link: &GroundLink,
+    fleet: &Arc<Mutex<Fleet>>,
+) -> anyhow::Result<Option<ground::web::WebServer>> {
+    let Some(addr) = f.http else {
+        return Ok(None);
+    };
+    let sender = link.sender();
+    let sink: ground::web::CommandSink = Arc::new(move |vehicle, command| {
+        if let Err(e) = sender.send(vehicle, &command) {
+            tracing::warn!("{e}");
+        }
+    });
+    let web = ground::web::serve(addr, fleet.clone(), sink)
+        .with_context(|| format!("serving the web page on {addr}"))?;
+    tracing::info!("the live page is at {}", web.url());
+    Ok(Some(web))
+}
+
+/// Applies what the link received (about 100 ms of it); returns the vehicles due a catch-up.
+fn take_events(
+    link: &GroundLink,
+    fleet: &Mutex<Fleet>,
+    out: &mut Outputs,
+    timers: &mut Timers,
+) -> anyhow::Result<Vec<String>> {
+    let events = link.events(Duration::from_millis(100));
+    let mut fl = lock(fleet)?;
+    for e in events {
+        match e {
+            Err(err) => tracing::warn!("{err}"),
+            Ok(e) => {
+                if let GroundEvent::Stage {
+                    stage,
+                    alive: true,
+                    vehicle,
+                } = &e
+                {
+                    // Telemetry (re)appeared: what it had may have changed meanwhile.
+                    if stage == "telemetry" {
+                        fl.vehicle_mut(vehicle).needs_catch_up = true;
+                    }
+                }
+                out.take(&mut fl, &e)?;
+            }
+        }
+    }
+    Ok(fl
+        .vehicles
+        .values()
+        .filter(|v| v.needs_catch_up)
+        .map(|v| v.vehicle.clone())
+        .filter(|v| {
+            timers
+                .last_catch_up
+                .get(v)
+                .is_none_or(|t| t.elapsed() >= Duration::from_secs(1))
+        })
+        .collect())
+}
+
+/// Sends the unanswered commands again, once a second.
+fn resend(link: &GroundLink, fleet: &Mutex<Fleet>, timers: &mut Timers) -> anyhow::Result<()> {
+    if timers.resend.elapsed() < Duration::from_secs(1) {
+        return Ok(());
+    }
+    timers.resend = Instant::now();
+    let pending = lock(fleet)?.to_resend(Duration::from_secs(60));
+    for p in pending {
+        if let Err(err) = link.send(&p.vehicle, &p.command) {
+            tracing::warn!("{err}");
+        }
+    }
+    Ok(())
+}
+
+/// Keeps the fleet's link picture current: zenoh's refusals as they come, the session's
+/// peers once a second; logs what is news, and with `--json` prints a `link` line on news
+/// and every 5 s (with when each vehicle was last heard).
+struct LinkWatch {
+    refusals: RefusalLog,
+    peers_checked: Option<Instant>,
+    printed: Option<Instant>,
+}
+
+impl LinkWatch {
+    fn new(refusals: RefusalLog) -> LinkWatch {
+        LinkWatch {
+            refusals,
+            peers_checked: None,
+            printed: None,
+        }
+    }
+
+    fn check(
+        &mut self,
+        link: &GroundLink,
+        fleet: &mut Fleet,
+        json: bool,
+        first: bool,
+    ) -> anyhow::Result<()> {
+        let mut news = first;
+        for r in self.refusals.drain() {
+            let line = r.line();
+            if fleet.link.refused(r) {
+                tracing::warn!("{line}");
+                news = true;
+            }
+        }
+        if self
+            .peers_checked
+            .is_none_or(|t| t.elapsed() >= Duration::from_secs(1))
+        {
+            self.peers_checked = Some(Instant::now());
+            if fleet.link.set_peers(link.peers(), unix_ms()) {
+                tracing::info!("{}", fleet.link.line());
+                news = true;
+            }
+        }
+        let due = self
+            .printed
+            .is_none_or(|t| t.elapsed() >= Duration::from_secs(5));
+        if json && (news || due) {
+            self.printed = Some(Instant::now());
+            println!("{}", serde_json::to_string(&link_json(fleet))?);
+        }
+        Ok(())
+    }
+}
+
+/// The `--json` line of the link: `{"event": "link", "linked", peers, refusals, vehicles:
+/// [{vehicle, last_heard_unix_ms}], now_unix_ms, …}`.
+fn link_json(fleet: &Fleet) -> serde_json::Value {
+    let mut v = serde_json::to_value(&fleet.link).unwrap_or_default();
+    let vehicles: Vec<serde_json::Value> = fleet
+        .vehicles
+        .values()
+        .map(|v| serde_json::json!({"vehicle": v.vehicle, "last_heard_unix_ms": v.last_heard_unix_ms}))
+        .collect();
+    if let Some(o) = v.as_object_mut() {
+        o.insert("event".into(), "link".into());
+        o.insert("linked".into(), fleet.link.linked().into());
+        o.insert("vehicles".into(), vehicles.into());
+        o.insert("now_unix_ms".into(), unix_ms().into());
+    }
+    v
 }
 
 /// One event as a JSON line; a catch-up without its map (which can be megabytes).

@@ -8,7 +8,7 @@
 //! | request | answer |
 //! |---|---|
 //! | `GET /` | the page |
-//! | `GET /api/fleet` | every vehicle's state (alerts without their photo, with `has_photo`) |
+//! | `GET /api/fleet` | the link (peers, refusals) and every vehicle's state (alerts without their photo, with `has_photo`; `last_heard_unix_ms`) |
 //! | `GET /api/map/<vehicle>` | `{vehicle, version, cols, rows, max, p}`, `p` row-major, row 0 south |
 //! | `GET /api/palette` | the 256 colours of the heat map, `[[r, g, b], …]` from [`heat_colour`] |
 //! | `GET /api/alert/<vehicle>/<look>.jpg` | the alert's photo |
@@ -436,7 +436,8 @@ struct PendingView {
     issued_unix_ms: u64,
 }
 
-/// The fleet for the page: `{now_unix_ms, vehicles: [...]}`, each vehicle its serialized
+/// The fleet for the page: `{now_unix_ms, link, vehicles: [...]}`, the link its
+/// [`crate::health::LinkHealth`] with `linked` and `line`, each vehicle its serialized
 /// [`VehicleState`] with alerts as a list (oldest first) whose photos are replaced by
 /// `has_photo`, `has_map`, and its pending commands.
 fn fleet_json(fleet: &Fleet) -> Value {
@@ -477,7 +478,12 @@ fn fleet_json(fleet: &Fleet) -> Value {
             out
         })
         .collect();
-    json!({ "now_unix_ms": unix_ms(), "vehicles": vehicles })
+    let mut link = serde_json::to_value(&fleet.link).unwrap_or_else(|_| json!({}));
+    if let Some(o) = link.as_object_mut() {
+        o.insert("linked".into(), json!(fleet.link.linked()));
+        o.insert("line".into(), json!(fleet.link.line()));
+    }
+    json!({ "now_unix_ms": unix_ms(), "link": link, "vehicles": vehicles })
 }
 
 fn has_map(v: &VehicleState) -> bool {

@@ -6,6 +6,7 @@ mod common;
 use common::fixture::{self, alert, catch_up, grid, jpeg, recording_sink};
 use common::http::{get, post};
 use ground::fleet::{Fleet, GroundEvent};
+use ground::health::{LinkHealth, Refusal, RefusalKind};
 use ground::web::{self, WebServer, heat_colour};
 use groundlink::wire::{AlertState, CommandKind, CommandMsg};
 use std::net::{SocketAddr, TcpStream};
@@ -37,6 +38,45 @@ fn start() -> (WebServer, Arc<Mutex<Fleet>>, Sent, Vec<u8>) {
     let (sink, rx) = recording_sink();
     let server = web::serve(addr(), fleet.clone(), sink).expect("serving");
     (server, fleet, rx, photo)
+}
+
+#[test]
+fn the_fleet_says_whether_the_station_has_a_link_to_whom_and_what_was_refused() {
+    let (server, fleet, _rx, _) = start();
+    let a = server.addr();
+    let link = |a| get(a, "/api/fleet").expect("fleet").json().expect("json")["link"].clone();
+    let l = link(a);
+    assert_eq!(l["linked"], false, "{l}");
+    assert_eq!(l["line"], "link: none", "{l}");
+    {
+        let mut f = fleet.lock().expect("fleet");
+        f.link = LinkHealth::new("peer", &["tls/127.0.0.1:9".into()], &[]);
+        f.link.refused(Refusal {
+            kind: RefusalKind::Tls,
+            endpoint: "tls/127.0.0.1:9".into(),
+            reason: "invalid peer certificate: UnknownIssuer".into(),
+            last_unix_ms: 7,
+            count: 1,
+        });
+    }
+    let l = link(a);
+    assert_eq!(l["refusals"][0]["kind"], "tls", "{l}");
+    assert_eq!(
+        l["line"],
+        "link: none over tls/127.0.0.1:9; last refusal tls/127.0.0.1:9: TLS refused: invalid \
+         peer certificate: UnknownIssuer"
+    );
+    fleet
+        .lock()
+        .expect("fleet")
+        .link
+        .set_peers(vec!["0123456789abcdef".into()], 9);
+    let l = link(a);
+    assert_eq!(
+        (l["linked"].clone(), l["peers"][0].clone()),
+        (true.into(), "0123456789abcdef".into())
+    );
+    assert_eq!(l["line"], "link: 1 peer (01234567) over tls/127.0.0.1:9");
 }
 
 #[test]
@@ -203,6 +243,14 @@ fn the_api_serves_the_page_fleet_map_palette_and_photos() {
     let f = get(a, "/api/fleet").expect("fleet").json().expect("json");
     let v = &f["vehicles"][0];
     assert_eq!(v["vehicle"], "uav1");
+    let heard = v["last_heard_unix_ms"]
+        .as_u64()
+        .expect("when uav1 was heard");
+    let now = f["now_unix_ms"].as_u64().expect("now");
+    assert!(
+        heard <= now && now - heard < 60_000,
+        "heard {heard}, now {now}"
+    );
     assert_eq!(v["map_version"], 5);
     assert_eq!(v["grid"]["cols"], 4);
     assert_eq!(v["needs_catch_up"], false);

@@ -8,3 +8,4 @@
 pub mod chrome;
 pub mod fixture;
 pub mod http;
+pub mod pki;
