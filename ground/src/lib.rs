@@ -6,8 +6,9 @@
 //! resent until answered), [`web`] its local web page and JSON API, [`record`] writes the
 //! picture to MCAP for Foxglove, and [`plan`] exports a vehicle's search as a QGroundControl
 //! plan; [`health`] says whether the station has a link, to whom, and what was refused;
-//! [`geo`] places a vehicle's cells on the Earth. What travels, and how sessions are secured, is the `groundlink` crate's.
+//! [`geo`] places a vehicle's cells on the Earth; [`basemap`] serves the map's tiles. What travels, and how sessions are secured, is the `groundlink` crate's.
 
+pub mod basemap;
 pub mod fleet;
 pub mod geo;
 pub mod health;

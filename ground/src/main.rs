@@ -6,6 +6,7 @@
 
 use anyhow::{Context, bail};
 use clap::{Args as ClapArgs, Parser, Subcommand};
+use ground::basemap::Basemap;
 use ground::fleet::{Fleet, GroundEvent};
 use ground::health::{LinkHealth, RefusalLayer, RefusalLog};
 use ground::link::{GroundLink, GroundSettings};
@@ -69,6 +70,13 @@ struct Follow {
     /// Serve the live web page on this address (e.g. `127.0.0.1:8080`).
     #[arg(long)]
     http: Option<std::net::SocketAddr>,
+    /// A basemap for the page's map: an MBTiles file, served by the station itself.
+    #[arg(long, conflicts_with = "basemap_url")]
+    basemap: Option<PathBuf>,
+    /// A basemap for the page's map: an XYZ URL template (`…/{z}/{x}/{y}.png`) the browser
+    /// fetches tiles from.
+    #[arg(long)]
+    basemap_url: Option<String>,
     /// One JSON line per event on stdout instead of status lines.
     #[arg(long)]
     json: bool,
@@ -457,7 +465,15 @@ fn serve_page(
             tracing::warn!("{e}");
         }
     });
-    let web = ground::web::serve(addr, fleet.clone(), sink)
+    let basemap = match (&f.basemap, &f.basemap_url) {
+        (Some(file), _) => Some(Basemap::mbtiles(file)?),
+        (None, Some(url)) => Some(Basemap::xyz(url)?),
+        (None, None) => None,
+    };
+    let options = ground::web::PageOptions {
+        basemap: basemap.map(Arc::new),
+    };
+    let web = ground::web::serve_with(addr, fleet.clone(), sink, options)
         .with_context(|| format!("serving the web page on {addr}"))?;
     tracing::info!("the live page is at {}", web.url());
     Ok(Some(web))

@@ -2,8 +2,9 @@
 //! heat map, the flown path, the drone, the next waypoint, the alerts with their photos and
 //! Confirm / Reject buttons, stage liveliness, mission figures and the vehicle's replies.
 //!
-//! A small HTTP server (`tiny_http`, its own threads) serves one self-contained page
-//! (`web/index.html`, embedded) and a JSON API read from the shared [`Fleet`]:
+//! A small HTTP server (`tiny_http`, its own threads) serves the page (`web/index.html`) and
+//! the Leaflet map library it draws with, both embedded so that the station works offline,
+//! an optional basemap ([`crate::basemap`]) and a JSON API read from the shared [`Fleet`]:
 //!
 //! | request | answer |
 //! |---|---|
@@ -11,12 +12,17 @@
 //! | `GET /api/fleet` | the link (peers, refusals) and every vehicle's state (alerts without their photo, with `has_photo`; `last_heard_unix_ms`) |
 //! | `GET /api/map/<vehicle>` | `{vehicle, version, cols, rows, max, p}`, `p` row-major, row 0 south |
 //! | `GET /api/palette` | the 256 colours of the heat map, `[[r, g, b], …]` from [`heat_colour`] |
+//! | `GET /api/lattice/<vehicle>` | where the grid lies on the Earth: [`crate::geo::Lattice`] (404 without an origin) |
+//! | `GET /api/basemap` | the basemap's [`BasemapInfo`], or `null` |
+//! | `GET /tiles/<z>/<x>/<y>` | a tile of the MBTiles basemap (XYZ rows) |
+//! | `GET /vendor/leaflet/…` | the vendored Leaflet 1.9.4 (`web/vendor/leaflet/`) |
 //! | `GET /api/alert/<vehicle>/<look>.jpg` | the alert's photo |
 //! | `POST /api/command/<vehicle>` | `{kind, look?, cell?, prior?}` → `{id}`; checked first |
 //!
 //! A command is built only through [`Fleet::command`] (so it is pending until the vehicle
 //! answers) and handed to the [`CommandSink`], which the zenoh side provides.
 
+use crate::basemap::{Basemap, BasemapInfo};
 use crate::fleet::{Fleet, VehicleState};
 use groundlink::unix_ms;
 use groundlink::wire::{CommandBody, CommandKind, CommandMsg, GroundCommand};
@@ -36,6 +42,37 @@ pub type CommandSink = Arc<dyn Fn(&str, CommandMsg) + Send + Sync>;
 
 /// The page, embedded so that the ground station is one binary that works offline.
 pub const INDEX_HTML: &str = include_str!("../web/index.html");
+
+/// The vendored Leaflet files: (path under `/vendor/leaflet/`, MIME type, bytes).
+const LEAFLET: [(&str, &str, &[u8]); 4] = [
+    (
+        "leaflet.js",
+        "text/javascript; charset=utf-8",
+        include_bytes!("../web/vendor/leaflet/leaflet.js"),
+    ),
+    (
+        "leaflet.css",
+        "text/css; charset=utf-8",
+        include_bytes!("../web/vendor/leaflet/leaflet.css"),
+    ),
+    (
+        "images/layers.png",
+        "image/png",
+        include_bytes!("../web/vendor/leaflet/images/layers.png"),
+    ),
+    (
+        "images/layers-2x.png",
+        "image/png",
+        include_bytes!("../web/vendor/leaflet/images/layers-2x.png"),
+    ),
+];
+
+/// What the page serves besides the fleet: the basemap.
+#[derive(Clone, Debug, Default)]
+pub struct PageOptions {
+    /// The basemap, if any.
+    pub basemap: Option<Arc<Basemap>>,
+}
 
 /// Largest command body read; a command is a few hundred bytes.
 pub const MAX_BODY_BYTES: usize = 64 * 1024;
@@ -117,12 +154,23 @@ impl Drop for WebServer {
 }
 
 /// Serves the page and its API on `addr` (port 0 picks a free port; see
-/// [`WebServer::addr`]) from the server's own threads.
+/// [`WebServer::addr`]) from the server's own threads, with no basemap.
 pub fn serve(
     addr: SocketAddr,
     fleet: Arc<Mutex<Fleet>>,
     sink: CommandSink,
 ) -> Result<WebServer, WebError> {
+    serve_with(addr, fleet, sink, PageOptions::default())
+}
+
+/// [`serve`] with a basemap.
+pub fn serve_with(
+    addr: SocketAddr,
+    fleet: Arc<Mutex<Fleet>>,
+    sink: CommandSink,
+    options: PageOptions,
+) -> Result<WebServer, WebError> {
+    let options = Arc::new(options);
     let server = Server::http(addr).map_err(|e| WebError::Bind {
         addr,
         reason: e.to_string(),
@@ -140,14 +188,19 @@ pub fn serve(
         workers: Vec::with_capacity(WORKERS),
     };
     for i in 0..WORKERS {
-        let (server, stop, fleet, sink) =
-            (server.clone(), stop.clone(), fleet.clone(), sink.clone());
+        let (server, stop, fleet, sink, options) = (
+            server.clone(),
+            stop.clone(),
+            fleet.clone(),
+            sink.clone(),
+            options.clone(),
+        );
         let worker = std::thread::Builder::new()
             .name(format!("web-{i}"))
             .spawn(move || {
                 while !stop.load(Ordering::SeqCst) {
                     match server.recv_timeout(POLL) {
-                        Ok(Some(request)) => handle(request, &fleet, &sink),
+                        Ok(Some(request)) => handle(request, &fleet, &sink, &options),
                         Ok(None) => {}
                         // Unblocked or the listener failed: check the flag, do not spin.
                         Err(_) => std::thread::sleep(POLL),
@@ -272,12 +325,15 @@ fn lock(fleet: &Mutex<Fleet>) -> MutexGuard<'_, Fleet> {
     fleet.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-fn handle(mut request: Request, fleet: &Mutex<Fleet>, sink: &CommandSink) {
+fn handle(mut request: Request, fleet: &Mutex<Fleet>, sink: &CommandSink, options: &PageOptions) {
     let method = request.method().clone();
     let url = request.url().to_owned();
     let path = url.split(['?', '#']).next().unwrap_or("");
-    let reply = match route(&method, path, &mut request, fleet, sink) {
-        Ok(r) | Err(r) => r,
+    let reply = match static_file(&method, path, options) {
+        Some(r) => r,
+        None => match route(&method, path, &mut request, fleet, sink) {
+            Ok(r) | Err(r) => r,
+        },
     };
     let mut response = Response::from_data(reply.body).with_status_code(reply.status);
     for (k, v) in [
@@ -308,6 +364,15 @@ fn route(
         }),
         (Method::Get, ["api", "fleet"]) => Ok(Reply::json(200, &fleet_json(&lock(fleet)))),
         (Method::Get, ["api", "palette"]) => Ok(Reply::json(200, &json!(palette()))),
+        (Method::Get, ["api", "lattice", vehicle]) => {
+            let vehicle = decode(vehicle)?;
+            let f = lock(fleet);
+            let v = known(&f, &vehicle)?;
+            let lattice = v.grid.as_ref().and_then(crate::geo::lattice);
+            let lattice = lattice
+                .ok_or_else(|| Reply::error(404, format!("{vehicle}'s area has no origin")))?;
+            Ok(Reply::json(200, &json!(lattice)))
+        }
         (Method::Get, ["api", "map", vehicle]) => {
             let vehicle = decode(vehicle)?;
             let f = lock(fleet);
@@ -342,6 +407,48 @@ fn route(
             format!("{method} is not served at {path}"),
         )),
     }
+}
+
+/// The vendored library, the basemap's description and its tiles; `None` for other paths.
+fn static_file(method: &Method, path: &str, options: &PageOptions) -> Option<Reply> {
+    if *method != Method::Get {
+        return None;
+    }
+    if let Some(file) = path.strip_prefix("/vendor/leaflet/") {
+        let (_, mime, bytes) = LEAFLET.iter().find(|(name, _, _)| *name == file)?;
+        return Some(Reply {
+            status: 200,
+            content_type: mime,
+            body: bytes.to_vec(),
+        });
+    }
+    if path == "/api/basemap" {
+        let info: Option<&BasemapInfo> = options.basemap.as_deref().map(Basemap::info);
+        return Some(Reply::json(200, &json!(info)));
+    }
+    let tile = path.strip_prefix("/tiles/")?;
+    Some(match (options.basemap.as_deref(), tile_address(tile)) {
+        (Some(b), Some((z, x, y))) => match b.tile(z, x, y) {
+            Ok(Some((data, mime))) => Reply {
+                status: 200,
+                content_type: mime,
+                body: data,
+            },
+            Ok(None) => Reply::error(404, format!("no tile {z}/{x}/{y}")),
+            Err(e) => Reply::error(500, e.to_string()),
+        },
+        (None, _) => Reply::error(404, "no basemap"),
+        (_, None) => Reply::error(400, format!("bad tile address {tile:?}")),
+    })
+}
+
+/// `z/x/y` (a `.png` or other extension on `y` allowed).
+fn tile_address(tile: &str) -> Option<(u8, u32, u32)> {
+    let mut parts = tile.split('/');
+    let z = parts.next()?.parse().ok()?;
+    let x = parts.next()?.parse().ok()?;
+    let y = parts.next()?.split('.').next()?.parse().ok()?;
+    parts.next().is_none().then_some((z, x, y))
 }
 
 fn known<'f>(fleet: &'f Fleet, vehicle: &str) -> Result<&'f VehicleState, Reply> {

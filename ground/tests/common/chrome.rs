@@ -56,8 +56,14 @@ pub struct Chrome {
 }
 
 impl Chrome {
-    /// Starts Chromium headless on a free DevTools port with a fresh profile and connects.
+    /// Starts Chromium headless on a free DevTools port with a fresh profile and connects;
+    /// the window is 1400 × 1000.
     pub fn start() -> Result<Chrome> {
+        Chrome::start_sized(1400, 1000)
+    }
+
+    /// [`Chrome::start`] with a window of `width` × `height` CSS pixels.
+    pub fn start_sized(width: u32, height: u32) -> Result<Chrome> {
         let path = chromium_path();
         if !path.exists() {
             bail!(
@@ -86,10 +92,10 @@ impl Chrome {
             "--force-device-scale-factor=1",
             "--hide-scrollbars",
             "--mute-audio",
-            "--window-size=1400,1000",
             "--remote-debugging-address=127.0.0.1",
             "--remote-debugging-port=0",
         ])
+        .arg(format!("--window-size={width},{height}"))
         .arg(format!("--user-data-dir={}", profile.path().display()))
         .arg("about:blank")
         .stdin(Stdio::null())
@@ -265,6 +271,31 @@ impl Page {
             }
             std::thread::sleep(Duration::from_millis(50));
         }
+    }
+
+    /// Sets the page's viewport to `width` × `height` CSS pixels at scale 1 (the window's size
+    /// includes the browser's own bars).
+    pub fn set_viewport(&self, width: u32, height: u32) -> Result<()> {
+        use headless_chrome::protocol::cdp::Emulation::SetDeviceMetricsOverride;
+        self.tab
+            .call_method(SetDeviceMetricsOverride {
+                width,
+                height,
+                device_scale_factor: 1.0,
+                mobile: false,
+                scale: None,
+                screen_width: None,
+                screen_height: None,
+                position_x: None,
+                position_y: None,
+                dont_set_visible_size: None,
+                screen_orientation: None,
+                viewport: None,
+                display_feature: None,
+                device_posture: None,
+            })
+            .map(|_| ())
+            .map_err(|e| anyhow!("setting the viewport: {e}"))
     }
 
     /// Waits for two animation frames, so that what was drawn is on screen.
