@@ -1,7 +1,9 @@
 //! The camera: a frame source plus the frame header every frame carries.
 
 use crate::CameraError;
-use crate::source::{FolderSource, FrameSet, FrameSource, OutputSpec, SimSource, check_waypoint};
+use crate::source::{
+    FlightWatch, FolderSource, FrameSet, FrameSource, OutputSpec, SimSource, check_waypoint,
+};
 use messages::{CellId, FrameHeader, WIRE_VERSION, Waypoint};
 use mission::{CameraSource, MissionFile};
 use std::path::Path;
@@ -30,6 +32,27 @@ impl std::fmt::Debug for Camera {
             .field("next_sequence", &self.next_sequence)
             .finish_non_exhaustive()
     }
+}
+
+/// Checks, without decoding anything, that every image folder the mission's camera source
+/// shows holds image files; returns how many there are in all.
+pub fn check_frames(m: &MissionFile) -> Result<usize, CameraError> {
+    let c = &m.camera;
+    let folders: Vec<(&str, &Option<std::path::PathBuf>)> = match c.source {
+        CameraSource::Sim => vec![
+            ("target_frames", &c.target_frames),
+            ("empty_frames", &c.empty_frames),
+        ],
+        CameraSource::Folder => vec![("folder", &c.folder)],
+    };
+    let mut images = 0;
+    for (key, dir) in folders {
+        let dir = dir
+            .as_deref()
+            .ok_or_else(|| CameraError::Config(format!("camera.{key} is not given")))?;
+        images += crate::source::frames::image_paths(dir)?.len();
+    }
+    Ok(images)
 }
 
 impl Camera {
@@ -113,6 +136,17 @@ impl Camera {
         waypoint: &Waypoint,
         out: &mut [u8],
     ) -> Result<FrameHeader, CameraError> {
+        self.capture_with(waypoint, out, &mut || {})
+    }
+
+    /// [`Camera::capture`], calling `alive` while the flight is waited for (the stage's
+    /// heartbeat).
+    pub fn capture_with(
+        &mut self,
+        waypoint: &Waypoint,
+        out: &mut [u8],
+        alive: &mut dyn FnMut(),
+    ) -> Result<FrameHeader, CameraError> {
         let spec = self.source.spec();
         if out.len() != spec.frame_bytes() {
             return Err(CameraError::BufferSize {
@@ -121,7 +155,11 @@ impl Camera {
             });
         }
         check_waypoint(waypoint)?;
-        let shot = self.source.capture(waypoint, out, &self.stop)?;
+        let mut watch = FlightWatch {
+            stop: &self.stop,
+            alive,
+        };
+        let shot = self.source.capture(waypoint, out, &mut watch)?;
         let timestamp_ns = SystemTime::now()
             .duration_since(UNIX_EPOCH)
             .map_or(0, |d| d.as_nanos() as u64);

@@ -13,5 +13,5 @@ mod error;
 pub mod node;
 pub mod source;
 
-pub use camera::Camera;
+pub use camera::{Camera, check_frames};
 pub use error::CameraError;

@@ -21,8 +21,13 @@ fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     transport::init_logging();
     let _stage = tracing::info_span!("camera").entered();
-    let mission = MissionFile::load(&args.mission).context("cannot start the camera stage")?;
-    let camera = Camera::from_mission(&mission).context("cannot set up the camera")?;
+    // A bad mission file or frames folder stays bad: launch is told not to restart.
+    let mission = MissionFile::load(&args.mission)
+        .context("cannot start the camera stage")
+        .unwrap_or_else(|e| transport::exit_on_configuration_error(&e));
+    let camera = Camera::from_mission(&mission)
+        .context("cannot set up the camera")
+        .unwrap_or_else(|e| transport::exit_on_configuration_error(&e));
     let stop = transport::stop_flag().context("cannot install the stop handler")?;
     node::run(&mission.vehicle, camera, stop).context("camera stage failed")?;
     Ok(())

@@ -12,7 +12,9 @@ use messages::{FrameHeader, Waypoint};
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 use std::time::Duration;
-use transport::{Flow, FrameOutbox, Inbox, Link, StageLoop, TransportError, run_loop};
+use transport::{
+    Flow, FrameOutbox, HeartbeatSender, Inbox, Link, StageLoop, TransportError, run_loop,
+};
 
 /// Why the stage stopped with an error.
 #[derive(Debug, thiserror::Error)]
@@ -51,6 +53,7 @@ pub fn run(
         camera,
         summary: RunSummary::default(),
         holding: false,
+        heartbeat: HeartbeatSender::open(&link)?,
     };
     let spec = stage.camera.spec();
     tracing::info!(
@@ -77,6 +80,7 @@ struct CameraStage {
     camera: Camera,
     summary: RunSummary,
     holding: bool,
+    heartbeat: HeartbeatSender,
 }
 
 impl StageLoop for CameraStage {
@@ -84,6 +88,10 @@ impl StageLoop for CameraStage {
 
     fn wait(&mut self, timeout: Duration) -> Result<(), TransportError> {
         self.waypoints.wait(timeout)
+    }
+
+    fn heartbeat(&mut self) -> Option<&mut HeartbeatSender> {
+        Some(&mut self.heartbeat)
     }
 
     /// Captures and publishes a frame for the newest good waypoint that arrived.
@@ -100,9 +108,11 @@ impl StageLoop for CameraStage {
         }
         self.holding = false;
         let camera = &mut self.camera;
+        let heartbeat = &mut self.heartbeat;
         let mut sent: Option<FrameHeader> = None;
         let result = self.frames.send_with(camera.frame_bytes(), |out| {
-            let h = camera.capture(&w, out)?;
+            // A long leg beats while it is flown, so launch does not take it for a hang.
+            let h = camera.capture_with(&w, out, &mut || heartbeat.beat())?;
             sent = Some(h);
             Ok::<_, CameraError>(h)
         })?;

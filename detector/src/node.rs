@@ -16,7 +16,9 @@ use mission::MissionFile;
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
-use transport::{Flow, FrameInbox, Link, Outbox, StageLoop, TransportError, run_loop};
+use transport::{
+    Flow, FrameInbox, HeartbeatSender, Link, Outbox, StageLoop, TransportError, run_loop,
+};
 
 /// The node name's stage part: the node is `<vehicle>-detector`.
 pub const STAGE_NAME: &str = "detector";
@@ -193,6 +195,7 @@ pub struct Stage {
     frames: FrameInbox,
     detections: Outbox<Detection>,
     stats: NodeStats,
+    heartbeat: HeartbeatSender,
     _link: Link,
 }
 
@@ -227,6 +230,7 @@ impl Stage {
             frames,
             detections,
             stats: NodeStats::default(),
+            heartbeat: HeartbeatSender::open(&link)?,
             _link: link,
         })
     }
@@ -317,6 +321,10 @@ impl StageLoop for Stage {
 
     fn wait(&mut self, timeout: Duration) -> Result<(), TransportError> {
         self.frames.wait(timeout)
+    }
+
+    fn heartbeat(&mut self) -> Option<&mut HeartbeatSender> {
+        Some(&mut self.heartbeat)
     }
 
     /// Classifies every frame waiting and publishes its detection.

@@ -4,11 +4,14 @@
 //!
 //! Before anything starts, the mission file is checked ([`mission::MissionFile`]),
 //! the mission is set up as the planner will fly it ([`planner::setup::vehicle_setup`]), the
-//! frames in flight are checked to fit `/dev/shm`, and what dead nodes of earlier runs left in
-//! shared memory is removed.
+//! frames in flight are checked to fit `/dev/shm`, the camera's folders, the output folder and
+//! the journal are checked, the vehicle and its output folder are locked ([`lock`]), and what
+//! dead nodes of earlier runs left in shared memory is removed.
 
+pub mod lock;
 pub mod policy;
 pub mod process;
+pub mod report;
 pub mod supervise;
 
 use std::path::Path;
@@ -62,6 +65,35 @@ pub enum LaunchError {
         /// Why.
         reason: String,
     },
+    /// The camera's image folders cannot be shown.
+    #[error("the camera cannot start: {0}")]
+    Frames(#[from] camera::CameraError),
+    /// The vehicle or the output folder is locked by another launch, or cannot be locked.
+    #[error(transparent)]
+    Lock(#[from] lock::LockError),
+    /// The output folder has too little free space.
+    #[error(
+        "output folder {dir} has {free} bytes free, but a mission needs at least {need}: free some space or choose another `output.dir`"
+    )]
+    OutputFull {
+        /// The folder.
+        dir: std::path::PathBuf,
+        /// Bytes free.
+        free: u64,
+        /// Bytes needed.
+        need: u64,
+    },
+    /// The journal of the unfinished mission cannot be resumed.
+    #[error("the unfinished mission cannot be resumed: {0}")]
+    Journal(#[from] planner::journal::JournalError),
+    /// A telemetry listen endpoint cannot be bound.
+    #[error("telemetry cannot listen on {endpoint}: {source}")]
+    Port {
+        /// The endpoint.
+        endpoint: String,
+        /// The bind error.
+        source: std::io::Error,
+    },
     /// Another launch flies this vehicle.
     #[error(
         "vehicle {vehicle} already has live stages ({nodes}): another launch is running it; stop it or use another vehicle id"
@@ -74,17 +106,10 @@ pub enum LaunchError {
     },
 }
 
-/// Free bytes of the file system at `path`.
+/// Free bytes of the file system at `path` (for an unprivileged writer).
 pub fn free_bytes(path: &Path) -> Result<u64, std::io::Error> {
-    use std::os::unix::ffi::OsStrExt;
-    let c = std::ffi::CString::new(path.as_os_str().as_bytes())
-        .map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidInput, e))?;
-    let mut s: libc::statvfs = unsafe { std::mem::zeroed() };
-    // SAFETY: `c` is a valid NUL-terminated path and `s` a writable statvfs.
-    if unsafe { libc::statvfs(c.as_ptr(), &mut s) } != 0 {
-        return Err(std::io::Error::last_os_error());
-    }
-    Ok(s.f_bavail as u64 * s.f_frsize as u64)
+    let s = nix::sys::statvfs::statvfs(path)?;
+    Ok(s.blocks_available().saturating_mul(s.fragment_size()))
 }
 
 /// Checks that frames of `frame_bytes` fit `/dev/shm` twice over (a restarted camera's

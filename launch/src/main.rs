@@ -2,7 +2,8 @@
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use launch::supervise::{Options, Outcome, prepare, run};
+use launch::report::report;
+use launch::supervise::{Options, prepare, run};
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -10,8 +11,9 @@ use std::time::Duration;
 const DEFAULT_MISSION: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../missions/default.toml");
 
 /// Starts the camera, detector and planner stages from one mission file, restarts a stage that
-/// dies, and stops them all when the mission ends or on Ctrl-C. Exit code: 0 target found,
-/// 1 mission ended without finding it, 2 bad mission or set-up, 3 interrupted, 4 a stage failed.
+/// dies or hangs, and stops them all when the mission ends or on Ctrl-C. Exit code: 0 target
+/// found, 1 mission ended without finding it, 2 bad mission or set-up (or a stage's
+/// configuration error), 3 interrupted, 4 a required stage failed.
 #[derive(Parser)]
 #[command(version, about)]
 struct Args {
@@ -48,6 +50,7 @@ fn fly() -> Result<i32> {
         .mission
         .unwrap_or_else(|| PathBuf::from(DEFAULT_MISSION));
     let prepared = prepare(&path).with_context(|| format!("mission {}", path.display()))?;
+    let simulated = prepared.mission.camera.source == mission::CameraSource::Sim;
     let started = std::time::Instant::now();
     let outcome = run(
         prepared,
@@ -57,63 +60,6 @@ fn fly() -> Result<i32> {
         },
     )?;
     let wall = started.elapsed().as_secs_f64();
-    match &outcome {
-        Outcome::Finished(r) => {
-            println!(
-                "mission {}: {}",
-                r.vehicle,
-                if r.found {
-                    "TARGET FOUND"
-                } else {
-                    "target not found"
-                }
-            );
-            if let (Some((c, row)), Some((x, y))) = (r.found_col_row, r.found_xy_m) {
-                print!(
-                    "  where: cell {} (column {c}, row {row}), {x:.1} m east, {y:.1} m north",
-                    r.target_cell
-                );
-                match r.found_lat_lon {
-                    Some((lat, lon)) => println!(", {lat:.6}°, {lon:.6}°"),
-                    None => println!(),
-                }
-            }
-            println!(
-                "  ended: {:?} at mission time {:.0} s ({:.1} min), wall time {wall:.1} s",
-                r.end,
-                r.time_s,
-                r.time_s / 60.0
-            );
-            println!("  energy: {:.1} kJ", r.energy_j / 1e3);
-            println!(
-                "  photos: {} ({} false alarms checked by the ground team), planner {}",
-                r.looks, r.false_alarms, r.planner
-            );
-            let f = &r.in_flight;
-            println!(
-                "  detector in flight: e_d {:.3} ({} missed of {} photos of the target), e_f {:.3} ({} of {} empty photos); model card: e_d {:.3}, e_f {:.3}",
-                f.e_d,
-                f.missed,
-                f.target_looks,
-                f.e_f,
-                f.false_alarms,
-                f.empty_looks,
-                r.card_e_d,
-                r.card_e_f
-            );
-            let t = &r.timing;
-            println!(
-                "  loop per cell (frame published → next waypoint, {} looks): median {:.2} ms, p99 {:.2} ms; detector {:.2} ms median; IPC and planning {:.2} ms median, {:.2} ms p99",
-                t.looks,
-                t.loop_median_ms,
-                t.loop_p99_ms,
-                t.detector_median_ms,
-                t.overhead_median_ms,
-                t.overhead_p99_ms
-            );
-        }
-        Outcome::Interrupted => println!("mission interrupted; every stage stopped"),
-        Outcome::Failed(why) => println!("mission failed: {why}"),
-    }
+    print!("{}", report(&outcome, wall, simulated));
     Ok(outcome.exit_code())
 }

@@ -1,25 +1,28 @@
 //! The supervisor loop: starts every stage, forwards their log lines, restarts the ones that
-//! die, shows progress from the mission status topic, and ends when the planner has written
-//! the mission result, when a stage gives up, or on Ctrl-C.
+//! die or hang (no heartbeat for the stage's `hang_timeout_ms`), shows progress from the
+//! mission status topic, and ends when the planner has written the mission result, when a
+//! required stage cannot be kept running, or on Ctrl-C. A stage that is not required
+//! (telemetry) and cannot be kept running is reported and left down.
 //!
 //! It sleeps on one channel that carries every event (a log line, a stage's output closing —
 //! which is how a death shows —, a status message, Ctrl-C), with a timeout only when a restart
 //! is due.
 
-use crate::policy::{Decision, Exit, decide};
-use crate::process::{Output, ProcessSettings, resolve, spawn, stop_all};
+use crate::lock::{MissionLock, lock_mission};
+use crate::policy::{Decision, Exit, RestartBudget};
+use crate::process::{Output, ProcessSettings, resolve, signal_group, spawn, stop_all};
 use crate::{LaunchError, check_shared_memory, free_bytes};
 use indicatif::{ProgressBar, ProgressStyle};
-use messages::{MissionState, MissionStatus};
-use mission::MissionFile;
+use messages::{Heartbeat, MissionState, MissionStatus};
 use mission::result::MissionResult;
+use mission::{MissionFile, START_ALLOWANCE};
 use planner::setup::vehicle_setup;
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use std::process::Child;
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, Sender, channel};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use transport::{Link, clean_dead_nodes, live_nodes};
 
@@ -30,16 +33,20 @@ pub enum Outcome {
     Finished(Box<MissionResult>),
     /// Ctrl-C (or SIGTERM) stopped it first.
     Interrupted,
-    /// A stage used up its restarts or could not be restarted.
+    /// A required stage used up its restarts or could not be restarted.
     Failed(String),
+    /// A required stage stopped on a configuration error that no restart can clear.
+    Refused(String),
 }
 
 impl Outcome {
-    /// The process exit code: 0 found, 1 ended without finding, 3 interrupted, 4 failed.
+    /// The process exit code: 0 found, 1 ended without finding, 2 a stage's configuration
+    /// error, 3 interrupted, 4 failed.
     pub fn exit_code(&self) -> i32 {
         match self {
             Outcome::Finished(r) if r.found => 0,
             Outcome::Finished(_) => 1,
+            Outcome::Refused(_) => 2,
             Outcome::Interrupted => 3,
             Outcome::Failed(_) => 4,
         }
@@ -70,12 +77,20 @@ pub struct Prepared {
     pub mission: MissionFile,
     /// Cells of the grid.
     pub cells: usize,
+    /// The vehicle's and the output folder's locks, held until the mission has stopped.
+    pub lock: MissionLock,
 }
 
+/// Free bytes the output folder must have at set-up: the journal, the result and the alert
+/// store's bounded photos of a long mission, with room to spare.
+pub const MIN_OUTPUT_FREE_BYTES: u64 = 64 << 20;
+
 /// Checks everything that can be checked before a stage starts: the file, the set-up the
-/// planner will fly, shared memory, the stage programs, and that no launch flies this vehicle.
-/// Also removes what dead nodes left in shared memory. An unfinished mission's journal is
-/// resumed; a finished mission is flown anew (its result kept as `result.prev.json`).
+/// planner will fly, shared memory, the stage programs, the camera's image folders, that no
+/// other launch flies this vehicle or writes this output folder (their locks are taken), the
+/// output folder's free space, the journal and the telemetry stage's listen ports. Also
+/// removes what dead nodes left in shared memory. An unfinished mission's journal is resumed;
+/// a finished mission is flown anew (its result kept as `result.prev.json`).
 pub fn prepare(path: &Path) -> Result<Prepared, LaunchError> {
     let path = std::path::absolute(path).unwrap_or_else(|_| path.to_owned());
     let mission = MissionFile::load(&path)?;
@@ -88,10 +103,30 @@ pub fn prepare(path: &Path) -> Result<Prepared, LaunchError> {
     for name in mission.stage_names() {
         resolve(name, &mission.stages[name].command)?;
     }
-    let cleaned = clean_dead_nodes()?;
-    if cleaned > 0 {
+    camera::check_frames(&mission)?;
+    if mission.stages.contains_key("telemetry") {
+        if let Some(t) = &mission.telemetry {
+            check_listen_ports(&t.listen)?;
+        }
+    }
+    let holder = format!(
+        "launch pid {}, mission {}",
+        std::process::id(),
+        path.display()
+    );
+    let lock = lock_mission(&mission.vehicle, &mission.output.dir, &holder)?;
+    check_output_space(&mission.output.dir)?;
+    let dead = clean_dead_nodes()?;
+    if dead.cleaned > 0 {
         eprintln!(
-            "[launch] removed what {cleaned} dead node(s) of earlier runs left in shared memory"
+            "[launch] removed what {} dead node(s) of earlier runs left in shared memory",
+            dead.cleaned
+        );
+    }
+    if let Some(e) = dead.last_error {
+        eprintln!(
+            "[launch] warning: {} dead node(s) of earlier runs could not be removed from shared memory ({e}); they do not hold this vehicle's services",
+            dead.stuck
         );
     }
     let alive = live_nodes(&mission.vehicle)?;
@@ -101,37 +136,12 @@ pub fn prepare(path: &Path) -> Result<Prepared, LaunchError> {
             nodes: alive.join(", "),
         });
     }
-    let result = mission.output.result();
-    if result.exists() {
-        // A finished mission: fly a new one, keeping the last result beside it.
-        let kept = result.with_extension("prev.json");
-        std::fs::rename(&result, &kept).map_err(|e| LaunchError::Output {
-            path: result.clone(),
-            reason: e.to_string(),
-        })?;
-        let journal = mission.output.journal();
-        if journal.exists() {
-            std::fs::remove_file(&journal).map_err(|e| LaunchError::Output {
-                path: journal.clone(),
-                reason: e.to_string(),
-            })?;
-        }
-        // The ended mission's alerts are no one's to answer any more.
-        let alerts = mission.output.alerts();
-        if alerts.exists() {
-            std::fs::remove_dir_all(&alerts).map_err(|e| LaunchError::Output {
-                path: alerts.clone(),
-                reason: e.to_string(),
-            })?;
-        }
-        eprintln!(
-            "[launch] the mission in {} had ended: flying it anew (last result kept as {})",
-            mission.output.dir.display(),
-            kept.display()
-        );
+    if mission.output.result().exists() {
+        set_aside_ended_mission(&mission)?;
     } else if mission.output.journal().exists() {
+        let records = planner::journal::check(&mission.output.journal(), &setup.fingerprint)?;
         eprintln!(
-            "[launch] resuming the unfinished mission journalled in {}",
+            "[launch] resuming the unfinished mission journalled in {} ({records} records)",
             mission.output.journal().display()
         );
     }
@@ -139,50 +149,151 @@ pub fn prepare(path: &Path) -> Result<Prepared, LaunchError> {
         path,
         cells: setup.spec.grid.len(),
         mission,
+        lock,
     })
 }
 
+/// A finished mission is flown anew: its result is kept as `result.prev.json`, its journal
+/// and its unanswered alerts (no one's to answer any more) are removed.
+fn set_aside_ended_mission(mission: &MissionFile) -> Result<(), LaunchError> {
+    let output = |path: &Path| {
+        let path = path.to_owned();
+        move |e: std::io::Error| LaunchError::Output {
+            path,
+            reason: e.to_string(),
+        }
+    };
+    let result = mission.output.result();
+    let kept = result.with_extension("prev.json");
+    std::fs::rename(&result, &kept).map_err(output(&result))?;
+    let journal = mission.output.journal();
+    if journal.exists() {
+        std::fs::remove_file(&journal).map_err(output(&journal))?;
+    }
+    let alerts = mission.output.alerts();
+    if alerts.exists() {
+        std::fs::remove_dir_all(&alerts).map_err(output(&alerts))?;
+    }
+    eprintln!(
+        "[launch] the mission in {} had ended: flying it anew (last result kept as {})",
+        mission.output.dir.display(),
+        kept.display()
+    );
+    Ok(())
+}
+
+/// Refuses an output folder with less than [`MIN_OUTPUT_FREE_BYTES`] free.
+fn check_output_space(dir: &Path) -> Result<(), LaunchError> {
+    let free = free_bytes(dir).map_err(|e| LaunchError::Output {
+        path: dir.to_owned(),
+        reason: format!("cannot read its free space: {e}"),
+    })?;
+    if free < MIN_OUTPUT_FREE_BYTES {
+        return Err(LaunchError::OutputFull {
+            dir: dir.to_owned(),
+            free,
+            need: MIN_OUTPUT_FREE_BYTES,
+        });
+    }
+    Ok(())
+}
+
+/// Refuses a telemetry listen endpoint (`tcp/HOST:PORT`, `tls/HOST:PORT`) whose address
+/// cannot be bound now (another program holds the port, or the address is not this host's).
+pub fn check_listen_ports(listen: &[String]) -> Result<(), LaunchError> {
+    for endpoint in listen {
+        let addr = endpoint
+            .split_once('/')
+            .map_or(endpoint.as_str(), |(_, a)| a);
+        std::net::TcpListener::bind(addr).map_err(|source| LaunchError::Port {
+            endpoint: endpoint.clone(),
+            source,
+        })?;
+    }
+    Ok(())
+}
+
+/// When each stage's process last sent its heartbeat, by process id.
+type Beats = Arc<Mutex<HashMap<u32, Instant>>>;
+
+/// Follows the vehicle's status topic (progress) and its stages' heartbeats until `done`.
 fn watch_status(
     vehicle: String,
     events: Sender<Event>,
+    beats: Beats,
     done: Arc<AtomicBool>,
 ) -> std::thread::JoinHandle<()> {
     std::thread::spawn(move || {
-        let inbox = match Link::open(&vehicle, "launch").and_then(|link| {
-            let inbox = link.inbox::<MissionStatus>()?;
-            Ok((link, inbox))
-        }) {
+        let ports = Link::open(&vehicle, "launch").and_then(|link| {
+            let status = link.inbox::<MissionStatus>()?;
+            let heartbeats = link.inbox_unwoken::<Heartbeat>()?;
+            Ok((link, status, heartbeats))
+        });
+        let (_link, status, heartbeats) = match ports {
             Ok(v) => v,
             Err(e) => {
-                let _ = events.send(Event::Line(format!("[launch] no progress display: {e}")));
+                let _ = events.send(Event::Line(format!(
+                    "[launch] no progress display and no hang watch: {e}"
+                )));
                 return;
             }
         };
         while !done.load(Ordering::SeqCst) {
-            if inbox.1.wait(Duration::from_millis(200)).is_err() {
+            if status.wait(Duration::from_millis(200)).is_err() {
                 break;
             }
-            match inbox.1.drain() {
-                Ok(list) => {
-                    if let Some(s) = list.last() {
-                        if events.send(Event::Status(*s)).is_err() {
-                            break;
-                        }
-                    }
+            let (Ok(list), Ok(beat_list)) = (status.drain(), heartbeats.drain()) else {
+                break;
+            };
+            if let Ok(mut map) = beats.lock() {
+                let now = Instant::now();
+                for b in beat_list {
+                    map.insert(b.pid, now);
                 }
-                Err(_) => break,
+            }
+            if let Some(s) = list.last() {
+                if events.send(Event::Status(*s)).is_err() {
+                    break;
+                }
             }
         }
     })
 }
 
+/// One stage as the supervisor keeps it.
 struct Stage {
     program: PathBuf,
     args: Vec<String>,
     settings: ProcessSettings,
     child: Option<Child>,
-    restarts: u32,
+    budget: RestartBudget,
     started: Instant,
+    required: bool,
+    hang_timeout: Option<Duration>,
+    killed_as_hung: bool,
+}
+
+impl Stage {
+    /// When the running process counts as hung: a hang timeout after its last heartbeat,
+    /// or [`START_ALLOWANCE`] of them after its start before its first.
+    fn hung_at(&self, beats: &HashMap<u32, Instant>) -> Option<Instant> {
+        let timeout = self.hang_timeout?;
+        let pid = self.child.as_ref()?.id();
+        Some(match beats.get(&pid) {
+            Some(&at) => at.max(self.started) + timeout,
+            None => self.started + timeout * START_ALLOWANCE,
+        })
+    }
+}
+
+/// What the supervisor loop works with besides the stages.
+struct Supervision<'a> {
+    mission: &'a MissionFile,
+    rx: &'a Receiver<Event>,
+    log_tx: &'a Sender<Output>,
+    bar: &'a ProgressBar,
+    beats: &'a Beats,
+    cells: usize,
 }
 
 /// Runs a prepared mission to its end.
@@ -191,6 +302,7 @@ pub fn run(prepared: Prepared, options: &Options) -> Result<Outcome, LaunchError
         path,
         mission,
         cells,
+        lock,
     } = prepared;
     let (tx, rx) = channel::<Event>();
     let stop_tx = tx.clone();
@@ -201,7 +313,13 @@ pub fn run(prepared: Prepared, options: &Options) -> Result<Outcome, LaunchError
     let (log_tx, log_rx) = channel::<Output>();
     forward_logs(log_rx, tx.clone());
     let done = Arc::new(AtomicBool::new(false));
-    let watcher = watch_status(mission.vehicle.clone(), tx.clone(), done.clone());
+    let beats = Beats::default();
+    let watcher = watch_status(
+        mission.vehicle.clone(),
+        tx.clone(),
+        beats.clone(),
+        done.clone(),
+    );
 
     let bar = if options.progress {
         ProgressBar::new(1000)
@@ -212,39 +330,16 @@ pub fn run(prepared: Prepared, options: &Options) -> Result<Outcome, LaunchError
         ProgressStyle::with_template("{bar:30} searched {percent:>3}% · {msg}")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
-
-    // RUST_LOG where launch runs overrides the mission's level for every stage.
-    let log_filter = std::env::var("RUST_LOG").unwrap_or_else(|_| mission.log.name().to_owned());
-    let mut stages: BTreeMap<String, Stage> = BTreeMap::new();
-    for name in mission.stage_names() {
-        let cfg = &mission.stages[name];
-        let mut args = vec!["--mission".to_owned(), path.display().to_string()];
-        args.extend(cfg.args.iter().cloned());
-        let program = resolve(name, &cfg.command)?;
-        let settings = ProcessSettings {
-            nice: cfg.nice,
-            scheduling: cfg.scheduling,
-            log_filter: log_filter.clone(),
-        };
-        let child = spawn(name, &program, &args, &settings, &log_tx)?;
-        say(
-            &bar,
-            format!("[launch] started {name} (pid {})", child.id()),
-        );
-        stages.insert(
-            name.to_owned(),
-            Stage {
-                program,
-                args,
-                settings,
-                child: Some(child),
-                restarts: 0,
-                started: Instant::now(),
-            },
-        );
-    }
-    let mut due: Vec<(Instant, String)> = Vec::new();
-    let outcome = supervise(&mission, &mut stages, &mut due, &rx, &log_tx, &bar, cells);
+    let context = Supervision {
+        mission: &mission,
+        rx: &rx,
+        log_tx: &log_tx,
+        bar: &bar,
+        beats: &beats,
+        cells,
+    };
+    let mut stages = start_stages(&context, &path)?;
+    let outcome = supervise(&context, &mut stages);
     done.store(true, Ordering::SeqCst);
     bar.finish_and_clear();
     let mut children: Vec<(String, Child)> = stages
@@ -255,7 +350,48 @@ pub fn run(prepared: Prepared, options: &Options) -> Result<Outcome, LaunchError
     // The watcher's node goes with it (it wakes at least every 200 ms to see `done`).
     let _ = watcher.join();
     clean_dead_nodes()?;
+    drop(lock);
     Ok(outcome)
+}
+
+/// Starts every stage of the mission, in start order.
+fn start_stages(ctx: &Supervision, path: &Path) -> Result<BTreeMap<String, Stage>, LaunchError> {
+    // RUST_LOG where launch runs overrides the mission's level for every stage.
+    let log_filter =
+        std::env::var("RUST_LOG").unwrap_or_else(|_| ctx.mission.log.name().to_owned());
+    let mut stages = BTreeMap::new();
+    for name in ctx.mission.stage_names() {
+        let cfg = &ctx.mission.stages[name];
+        let mut args = vec!["--mission".to_owned(), path.display().to_string()];
+        args.extend(cfg.args.iter().cloned());
+        let program = resolve(name, &cfg.command)?;
+        let settings = ProcessSettings {
+            nice: cfg.nice,
+            scheduling: cfg.scheduling,
+            log_filter: log_filter.clone(),
+        };
+        let child = spawn(name, &program, &args, &settings, ctx.log_tx)?;
+        say(
+            ctx.bar,
+            format!("[launch] started {name} (pid {})", child.id()),
+        );
+        stages.insert(
+            name.to_owned(),
+            Stage {
+                program,
+                args,
+                settings,
+                child: Some(child),
+                budget: RestartBudget::default(),
+                started: Instant::now(),
+                required: cfg.is_required(name),
+                hang_timeout: (cfg.hang_timeout_ms > 0)
+                    .then(|| Duration::from_millis(cfg.hang_timeout_ms)),
+                killed_as_hung: false,
+            },
+        );
+    }
+    Ok(stages)
 }
 
 /// Prints a log line above the progress bar, or plainly when there is no bar.
@@ -281,129 +417,185 @@ fn forward_logs(lines: Receiver<Output>, events: Sender<Event>) {
     });
 }
 
-#[allow(clippy::too_many_arguments)]
-fn supervise(
-    mission: &MissionFile,
-    stages: &mut BTreeMap<String, Stage>,
-    due: &mut Vec<(Instant, String)>,
-    rx: &Receiver<Event>,
-    log_tx: &Sender<Output>,
-    bar: &ProgressBar,
-    cells: usize,
-) -> Outcome {
+/// The supervisor's loop: restarts that are due, one event, hung stages, exited stages.
+fn supervise(ctx: &Supervision, stages: &mut BTreeMap<String, Stage>) -> Outcome {
+    let mut due: Vec<(Instant, String)> = Vec::new();
     loop {
-        let now = Instant::now();
-        due.sort();
-        while let Some((at, name)) = due.first().cloned() {
-            if at > now {
-                break;
-            }
-            due.remove(0);
-            let Some(stage) = stages.get_mut(&name) else {
-                continue;
-            };
-            match spawn(&name, &stage.program, &stage.args, &stage.settings, log_tx) {
-                Ok(child) => {
-                    say(
-                        bar,
-                        format!(
-                            "[launch] restarted {name} (pid {}, restart {} of {})",
-                            child.id(),
-                            stage.restarts,
-                            mission.stages[&name].max_restarts
-                        ),
-                    );
-                    stage.child = Some(child);
-                    stage.started = Instant::now();
-                }
-                Err(e) => return Outcome::Failed(e.to_string()),
-            }
+        if let Err(why) = start_due(ctx, stages, &mut due) {
+            return Outcome::Failed(why);
         }
+        let now = Instant::now();
         let timeout = due
             .iter()
             .map(|(at, _)| at.saturating_duration_since(now))
             .min()
             .unwrap_or(Duration::from_millis(500));
-        let event = match rx.recv_timeout(timeout) {
-            Ok(e) => Some(e),
-            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => None,
+        match ctx.rx.recv_timeout(timeout) {
+            Ok(Event::Line(l)) => say(ctx.bar, l),
+            Ok(Event::Stop) => {
+                say(ctx.bar, "[launch] stopping every stage (Ctrl-C)");
+                return Outcome::Interrupted;
+            }
+            Ok(Event::Status(s)) => show_status(ctx, &s),
+            Ok(Event::Closed) | Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
             Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => {
                 return Outcome::Failed("launch's event channel closed".into());
             }
-        };
-        match event {
-            Some(Event::Line(l)) => say(bar, l),
-            Some(Event::Stop) => {
-                say(bar, "[launch] stopping every stage (Ctrl-C)");
-                return Outcome::Interrupted;
-            }
-            Some(Event::Status(s)) => {
-                bar.set_position((s.searched * 1000.0).round().clamp(0.0, 1000.0) as u64);
-                let state = MissionState::from_raw(s.state).map_or("?", MissionState::name);
-                bar.set_message(format!(
-                    "{} looks of {cells} cells · t {:.0} s · {:.1} kJ · {} false alarms · {state}",
-                    s.looks,
-                    s.time_s,
-                    s.energy_j / 1e3,
-                    s.false_alarms
-                ));
-            }
-            Some(Event::Closed) | None => {}
         }
+        kill_hung(ctx, stages);
         // A closed output (or a quiet spell) is when a stage may have died: reap what exited.
-        let names: Vec<String> = stages.keys().cloned().collect();
-        for name in names {
-            let Some(stage) = stages.get_mut(&name) else {
-                continue;
-            };
-            let Some(child) = stage.child.as_mut() else {
-                continue;
-            };
-            let Ok(Some(status)) = child.try_wait() else {
-                continue;
-            };
-            stage.child = None;
-            let exit = Exit::from_status(status);
-            if name == "planner" && exit == Exit::Success {
-                let result_path = mission.output.result();
-                match MissionResult::load(&result_path) {
-                    Ok(r) => return Outcome::Finished(Box::new(r)),
-                    Err(e) => say(
-                        bar,
-                        format!("[launch] planner exited without a mission result ({e})"),
-                    ),
-                }
-            }
-            let cfg = &mission.stages[&name];
-            match decide(cfg, exit, stage.restarts) {
-                Decision::Restart(delay) => {
-                    stage.restarts += 1;
-                    say(
-                        bar,
-                        format!(
-                            "[launch] {name} {exit} after {:.1} s; restarting in {} ms",
-                            stage.started.elapsed().as_secs_f64(),
-                            delay.as_millis()
-                        ),
-                    );
-                    due.push((Instant::now() + delay, name.clone()));
-                }
-                Decision::LeaveStopped => {
-                    say(
-                        bar,
-                        format!("[launch] {name} {exit}; its policy leaves it stopped"),
-                    );
-                    if name == "planner" {
-                        return Outcome::Failed(format!("the planner {exit} and is not restarted"));
-                    }
-                }
-                Decision::GiveUp => {
-                    return Outcome::Failed(format!(
-                        "{name} {exit} and has used its {} restarts",
-                        cfg.max_restarts
-                    ));
-                }
-            }
+        if let Some(outcome) = reap(ctx, stages, &mut due) {
+            return outcome;
         }
     }
+}
+
+/// Starts again the stages whose restart is due; an error says which could not be started.
+fn start_due(
+    ctx: &Supervision,
+    stages: &mut BTreeMap<String, Stage>,
+    due: &mut Vec<(Instant, String)>,
+) -> Result<(), String> {
+    let now = Instant::now();
+    due.sort();
+    while let Some((at, name)) = due.first().cloned() {
+        if at > now {
+            break;
+        }
+        due.remove(0);
+        let Some(stage) = stages.get_mut(&name) else {
+            continue;
+        };
+        let child = spawn(
+            &name,
+            &stage.program,
+            &stage.args,
+            &stage.settings,
+            ctx.log_tx,
+        )
+        .map_err(|e| e.to_string())?;
+        let cfg = &ctx.mission.stages[&name];
+        say(
+            ctx.bar,
+            format!(
+                "[launch] restarted {name} (pid {}, restart {} of {} within {} s)",
+                child.id(),
+                stage.budget.in_window(),
+                cfg.max_restarts,
+                cfg.restart_window_s
+            ),
+        );
+        stage.child = Some(child);
+        stage.started = Instant::now();
+        stage.killed_as_hung = false;
+    }
+    Ok(())
+}
+
+/// Shows a status message on the progress bar.
+fn show_status(ctx: &Supervision, s: &MissionStatus) {
+    ctx.bar
+        .set_position((s.searched * 1000.0).round().clamp(0.0, 1000.0) as u64);
+    let state = MissionState::from_raw(s.state).map_or("?", MissionState::name);
+    ctx.bar.set_message(format!(
+        "{} looks of {} cells · t {:.0} s · {:.1} kJ · {} false alarms · {state}",
+        s.looks,
+        ctx.cells,
+        s.time_s,
+        s.energy_j / 1e3,
+        s.false_alarms
+    ));
+}
+
+/// Kills (SIGKILL, the whole process group) every stage whose heartbeat has stayed away for
+/// its hang timeout; [`reap`] then restarts it by its policy.
+fn kill_hung(ctx: &Supervision, stages: &mut BTreeMap<String, Stage>) {
+    let Ok(beats) = ctx.beats.lock() else {
+        return;
+    };
+    let now = Instant::now();
+    for (name, stage) in stages.iter_mut() {
+        if stage.killed_as_hung || stage.hung_at(&beats).is_none_or(|at| at > now) {
+            continue;
+        }
+        let Some(child) = stage.child.as_ref() else {
+            continue;
+        };
+        let quiet = beats.get(&child.id()).map_or(stage.started, |&at| at);
+        say(
+            ctx.bar,
+            format!(
+                "[launch] {name} (pid {}) sent no heartbeat for {:.1} s: killing it as hung",
+                child.id(),
+                now.saturating_duration_since(quiet).as_secs_f64()
+            ),
+        );
+        signal_group(child.id(), libc::SIGKILL);
+        stage.killed_as_hung = true;
+    }
+}
+
+/// Reaps the stages that exited and decides about each; `Some` when the mission ends.
+fn reap(
+    ctx: &Supervision,
+    stages: &mut BTreeMap<String, Stage>,
+    due: &mut Vec<(Instant, String)>,
+) -> Option<Outcome> {
+    for (name, stage) in stages.iter_mut() {
+        let Some(child) = stage.child.as_mut() else {
+            continue;
+        };
+        let Ok(Some(status)) = child.try_wait() else {
+            continue;
+        };
+        let pid = child.id();
+        stage.child = None;
+        if let Ok(mut beats) = ctx.beats.lock() {
+            beats.remove(&pid);
+        }
+        let exit = Exit::from_status(status);
+        if name == "planner" && exit == Exit::Success {
+            match MissionResult::load(&ctx.mission.output.result()) {
+                Ok(r) => return Some(Outcome::Finished(Box::new(r))),
+                Err(e) => say(
+                    ctx.bar,
+                    format!("[launch] planner exited without a mission result ({e})"),
+                ),
+            }
+        }
+        let cfg = &ctx.mission.stages[name];
+        let ran = stage.started.elapsed().as_secs_f64();
+        let why = match stage.budget.decide(cfg, exit, Instant::now()) {
+            Decision::Restart(delay) => {
+                say(
+                    ctx.bar,
+                    format!(
+                        "[launch] {name} {exit} after {ran:.1} s; restarting in {} ms",
+                        delay.as_millis()
+                    ),
+                );
+                due.push((Instant::now() + delay, name.clone()));
+                continue;
+            }
+            Decision::LeaveStopped => format!("{name} {exit} and its policy leaves it stopped"),
+            Decision::GiveUp => format!(
+                "{name} {exit} and has used its {} restarts within {} s",
+                cfg.max_restarts, cfg.restart_window_s
+            ),
+            Decision::Fatal => {
+                format!("{name} {exit} that no restart can clear (its error is in the log above)")
+            }
+        };
+        if stage.required {
+            return Some(match exit {
+                Exit::Code(transport::EXIT_CONFIG) => Outcome::Refused(why),
+                _ => Outcome::Failed(why),
+            });
+        }
+        say(
+            ctx.bar,
+            format!("[launch] {why}; it is not required: left down, the search goes on"),
+        );
+    }
+    None
 }

@@ -17,8 +17,8 @@ pub mod wire;
 
 pub use command::{CommandArea, CommandError, GroundCommand, PlannerCommand, PriorUpdate, Verdict};
 pub use wire::{
-    AlertEvent, Command, CommandReply, Detection, MapChange, MissionState, MissionStatus,
-    SnapshotHeader, Waypoint,
+    AlertEvent, Command, CommandReply, Detection, HEARTBEAT_PERIOD_MS, Heartbeat, MapChange,
+    MissionState, MissionStatus, SnapshotHeader, Waypoint,
 };
 
 use iceoryx2_bb_derive_macros::ZeroCopySend;

@@ -56,6 +56,13 @@ impl Waypoint {
     pub fn mission_over(&self) -> bool {
         self.flags & WAYPOINT_MISSION_OVER != 0
     }
+
+    /// Mission seconds from departure to the photo: distance / speed + hover (the camera's
+    /// simulated flight; the planner's expectation of when the detection comes).
+    pub fn flight_s(&self) -> f64 {
+        let distance = (self.x_m - self.from_x_m).hypot(self.y_m - self.from_y_m);
+        distance / self.speed_mps + self.hover_s
+    }
 }
 
 /// Length of [`Detection::model_id`].
@@ -440,6 +447,23 @@ impl SnapshotHeader {
     }
 }
 
+/// A stage's sign of life (every stage → launch), sent from its event loop at least every
+/// [`HEARTBEAT_PERIOD_MS`] while the loop turns: a stage that stops sending is hung (frozen,
+/// deadlocked or stuck in a call), and launch restarts it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[repr(C)]
+pub struct Heartbeat {
+    /// Turns of the stage's loop so far.
+    pub turns: u64,
+    /// The sender's process id: launch knows which stage it is by the pid it started.
+    pub pid: u32,
+    /// [`WIRE_VERSION`] of the sender.
+    pub version: u32,
+}
+
+/// How often a stage's loop sends its [`Heartbeat`], milliseconds.
+pub const HEARTBEAT_PERIOD_MS: u64 = 250;
+
 fn padded<const N: usize>(text: &str) -> [u8; N] {
     let mut out = [0; N];
     let mut end = text.len().min(N);
@@ -468,6 +492,7 @@ mod tests {
             4 * 8 + 2 * 4 + 10 * 4 + MODEL_ID_LEN
         );
         assert_eq!(size_of::<MapChange>(), 5 * 8 + 2 * 4);
+        assert_eq!(size_of::<Heartbeat>(), 8 + 2 * 4);
         assert_eq!(size_of::<MissionStatus>(), 4 * 8 + 6 * 4);
         assert_eq!(align_of::<Detection>(), 8);
         assert_eq!(size_of::<Command>(), 7 * 8 + 4 * 4);

@@ -108,7 +108,30 @@ pub enum GridError {
         /// What the valid range is.
         reason: &'static str,
     },
+    /// The area cuts into more cells than [`MAX_CELLS`].
+    #[error(
+        "the area cuts into {cols:.0} × {rows:.0} = {cells:.3e} cells, more than the limit of {MAX_CELLS}; the planner alone would need about {bytes_gib:.1} GiB ({PLANNER_BYTES_PER_CELL} bytes per cell): search a smaller area, fly higher or split the search"
+    )]
+    TooLarge {
+        /// Columns the area would have.
+        cols: f64,
+        /// Rows.
+        rows: f64,
+        /// Cells.
+        cells: f64,
+        /// The planner's memory for them, GiB.
+        bytes_gib: f64,
+    },
 }
+
+/// Most cells a grid may have: 4 Mi, which the planner holds in about 300 MB (see
+/// [`PLANNER_BYTES_PER_CELL`]). A grid is refused beyond it before anything is allocated.
+pub const MAX_CELLS: usize = 1 << 22;
+
+/// The planner's memory per cell (prior, belief and the gain-rate planner's state), bytes:
+/// measured as the maximum resident size of `planner`'s `first_waypoints` example on grids
+/// of 80 k and 1.28 M cells (9.7 MB and 93.3 MB).
+pub const PLANNER_BYTES_PER_CELL: u64 = 72;
 
 /// A rectangular grid of equal cells over the search area.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -174,8 +197,19 @@ impl AreaSpec {
         let (w, l) = self.footprint_m();
         let cell_w = w * (1.0 - self.overlap_x);
         let cell_h = l * (1.0 - self.overlap_y);
-        let cols = (self.width_m / cell_w).ceil().max(1.0) as usize;
-        let rows = (self.height_m / cell_h).ceil().max(1.0) as usize;
+        // Counted in floating point first: a huge area must be refused, not cast and allocated.
+        let cols = (self.width_m / cell_w).ceil().max(1.0);
+        let rows = (self.height_m / cell_h).ceil().max(1.0);
+        let cells = cols * rows;
+        if cells > MAX_CELLS as f64 {
+            return Err(GridError::TooLarge {
+                cols,
+                rows,
+                cells,
+                bytes_gib: cells * PLANNER_BYTES_PER_CELL as f64 / f64::from(1u32 << 30),
+            });
+        }
+        let (cols, rows) = (cols as usize, rows as usize);
         Ok(Grid {
             cols,
             rows,
@@ -364,6 +398,37 @@ mod tests {
         let mut a = paper_area();
         a.altitude_m = f64::NAN;
         assert!(a.grid().unwrap_err().to_string().contains("altitude_m"));
+    }
+
+    #[test]
+    fn a_grid_beyond_the_cell_limit_is_refused_with_its_memory_before_allocating() {
+        // 1e6 km square: 1.7e15 cells, which once asked for a 10^16-byte allocation.
+        let mut a = paper_area();
+        a.width_m = 1e9;
+        a.height_m = 1e9;
+        let e = a.grid().unwrap_err();
+        assert!(matches!(e, GridError::TooLarge { .. }), "{e}");
+        let text = e.to_string();
+        assert!(
+            text.contains("more than the limit of 4194304") && text.contains("GiB"),
+            "{text}"
+        );
+        // 1,000 km: about 1.3e9 cells and 88 GiB.
+        a.width_m = 1e6;
+        a.height_m = 1e6;
+        let GridError::TooLarge {
+            cells, bytes_gib, ..
+        } = a.grid().unwrap_err()
+        else {
+            panic!("refused as too large");
+        };
+        assert!((1.3e9..1.35e9).contains(&cells), "{cells}");
+        assert!((85.0..90.0).contains(&bytes_gib), "{bytes_gib}");
+        // Just inside the limit: 2048 × 2048 cells.
+        let (w, l) = paper_area().footprint_m();
+        a.width_m = 2047.5 * w * 0.9;
+        a.height_m = 2047.5 * l * 0.9;
+        assert_eq!(a.grid().expect("at the limit").len(), MAX_CELLS);
     }
 
     #[test]

@@ -113,6 +113,10 @@ pub struct MissionResult {
     pub found: bool,
     /// The target's cell in the simulated world.
     pub target_cell: CellId,
+    /// The cell the ground confirmed, if found: the simulated target's only when the ground
+    /// confirmed the right photo.
+    #[serde(default)]
+    pub found_cell: Option<CellId>,
     /// Where it was found (its column and row), if found.
     pub found_col_row: Option<(usize, usize)>,
     /// Where it was found, local metres, if found.

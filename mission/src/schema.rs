@@ -376,10 +376,21 @@ pub struct StageConfig {
     /// When to restart it.
     #[serde(default = "default_restart")]
     pub restart: RestartPolicy,
-    /// Restarts allowed before the mission is given up.
+    /// Whether the search needs it: a required stage that cannot be kept running ends the
+    /// mission; one that is not (telemetry, by default) is reported and left down while the
+    /// search goes on. Camera, detector and planner are always required.
+    #[serde(default)]
+    pub required: Option<bool>,
+    /// Restarts allowed within any [`StageConfig::restart_window_s`] (systemd's
+    /// `StartLimitBurst`); one more and the stage is given up.
     #[serde(default = "default_max_restarts")]
     pub max_restarts: u32,
-    /// Delay before the first restart, milliseconds; doubled on each restart in a row.
+    /// The window over which restarts are counted, seconds (systemd's
+    /// `StartLimitIntervalSec`): a stage that ran well for a while gets its budget back.
+    #[serde(default = "default_restart_window")]
+    pub restart_window_s: f64,
+    /// Delay before the first restart, milliseconds; doubled for each restart within the
+    /// window.
     #[serde(default = "default_backoff")]
     pub backoff_ms: u64,
     /// Longest delay between restarts, milliseconds.
@@ -392,6 +403,23 @@ pub struct StageConfig {
     /// The scheduling policy; under `idle`, `nice` has no effect.
     #[serde(default)]
     pub scheduling: Scheduling,
+    /// How long the stage may send no heartbeat before launch kills it as hung and restarts
+    /// it by its policy, milliseconds; 0 turns the watch off. A stage that has not yet sent
+    /// its first heartbeat (it is starting) gets [`START_ALLOWANCE`] times as long.
+    #[serde(default = "default_hang_timeout")]
+    pub hang_timeout_ms: u64,
+}
+
+/// How many hang timeouts a starting stage gets before its first heartbeat (loading a model
+/// or replaying a long journal takes longer than a loop turn).
+pub const START_ALLOWANCE: u32 = 3;
+
+impl StageConfig {
+    /// Whether stage `name` is required (see [`StageConfig::required`]).
+    pub fn is_required(&self, name: &str) -> bool {
+        self.required
+            .unwrap_or_else(|| !OPTIONAL_STAGES.contains(&name))
+    }
 }
 
 fn default_restart() -> RestartPolicy {
@@ -399,6 +427,12 @@ fn default_restart() -> RestartPolicy {
 }
 fn default_max_restarts() -> u32 {
     10
+}
+fn default_restart_window() -> f64 {
+    120.0
+}
+fn default_hang_timeout() -> u64 {
+    10_000
 }
 fn default_backoff() -> u64 {
     50
@@ -595,6 +629,10 @@ impl MissionFile {
         messages::validate_vehicle_id(&self.vehicle)
             .map_err(|e| at(Bad::new("vehicle", e.to_string())))?;
         self.area.check().map_err(at)?;
+        // The cell count, before anything is allocated for it.
+        if let Err(e @ crate::grid::GridError::TooLarge { .. }) = self.grid() {
+            return Err(at(Bad::new("area", e.to_string())));
+        }
         self.prior.check().map_err(at)?;
         self.world.check(&self.area).map_err(at)?;
         self.camera.check().map_err(at)?;
@@ -660,6 +698,21 @@ impl MissionFile {
                 return Err(Bad::new(
                     &format!("stages.{name}.nice"),
                     format!("must lie in 0..=19, got {}", s.nice),
+                ));
+            }
+            if s.required == Some(false) && STAGES.contains(&name.as_str()) {
+                return Err(Bad::new(
+                    &format!("stages.{name}.required"),
+                    "cannot be false: the search cannot go on without this stage",
+                ));
+            }
+            if !(s.restart_window_s.is_finite() && s.restart_window_s > 0.0) {
+                return Err(Bad::new(
+                    &format!("stages.{name}.restart_window_s"),
+                    format!(
+                        "must be a positive number of seconds, got {}",
+                        s.restart_window_s
+                    ),
                 ));
             }
             if s.backoff_max_ms < s.backoff_ms {
@@ -1057,6 +1110,26 @@ mod tests {
         assert_eq!(m.output.dir, Path::new("/x/out"));
         assert_eq!(m.frame_bytes(), 640 * 512);
         assert_eq!(m.stages["camera"].restart, RestartPolicy::OnFailure);
+    }
+
+    #[test]
+    fn telemetry_is_optional_by_default_and_the_search_stages_cannot_be() {
+        let stage = "\n[stages.telemetry]\ncommand = \"telemetry-stage\"\n";
+        let text = valid() + "\n[telemetry]\nlisten = [\"tcp/127.0.0.1:7447\"]\n" + stage;
+        let m = MissionFile::parse(&text, Path::new("m.toml")).expect("valid");
+        assert!(m.stages["camera"].is_required("camera"));
+        assert!(!m.stages["telemetry"].is_required("telemetry"));
+        assert_eq!(m.stages["telemetry"].restart_window_s, 120.0);
+        let text = valid().replace(
+            "[stages.detector]\ncommand = \"detector-stage\"",
+            "[stages.detector]\ncommand = \"detector-stage\"\nrequired = false",
+        );
+        let e = MissionFile::parse(&text, Path::new("m.toml")).unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("`stages.detector.required` cannot be false"),
+            "{e}"
+        );
     }
 
     #[test]

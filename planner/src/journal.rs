@@ -75,6 +75,70 @@ pub struct Recovered {
     pub dropped_tail_bytes: usize,
 }
 
+/// Checks, without changing it, that the journal at `path` (when there is one) belongs to
+/// mission `fingerprint` and parses; returns its records' count. Launch calls it before
+/// anything starts, so a foreign or corrupt journal is refused at once.
+pub fn check(path: &Path, fingerprint: &str) -> Result<usize, JournalError> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(text) => text,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(0),
+        Err(source) => {
+            return Err(JournalError::Io {
+                path: path.to_owned(),
+                action: "read it",
+                source,
+            });
+        }
+    };
+    let whole = text.rfind('\n').map_or(0, |i| i + 1);
+    Ok(parse(&text[..whole], path, fingerprint)?.map_or(0, |r| r.len()))
+}
+
+/// The records of the whole lines `text` of the journal at `path`, after checking its header
+/// against `fingerprint`; `None` when it has no line yet.
+fn parse(
+    text: &str,
+    path: &Path,
+    fingerprint: &str,
+) -> Result<Option<Vec<LookRecord>>, JournalError> {
+    let mut lines = text.lines().enumerate();
+    let Some((_, line)) = lines.next() else {
+        return Ok(None);
+    };
+    let found: JournalHeader = serde_json::from_str(line).map_err(|e| JournalError::Malformed {
+        path: path.to_owned(),
+        line: 1,
+        reason: format!("not a journal header ({e})"),
+    })?;
+    if found.journal != JOURNAL_FORMAT {
+        return Err(JournalError::Malformed {
+            path: path.to_owned(),
+            line: 1,
+            reason: format!(
+                "journal format {} (this planner writes {JOURNAL_FORMAT})",
+                found.journal
+            ),
+        });
+    }
+    if found.mission != fingerprint {
+        return Err(JournalError::OtherMission {
+            path: path.to_owned(),
+            expected: fingerprint.to_owned(),
+            found: found.mission,
+        });
+    }
+    lines
+        .map(|(i, line)| {
+            serde_json::from_str(line).map_err(|e| JournalError::Malformed {
+                path: path.to_owned(),
+                line: i + 1,
+                reason: e.to_string(),
+            })
+        })
+        .collect::<Result<Vec<LookRecord>, _>>()
+        .map(Some)
+}
+
 impl Journal {
     /// Opens (or creates) the journal at `path` for mission `fingerprint` and returns its
     /// records for replay.
@@ -107,54 +171,22 @@ impl Journal {
             file,
             path: path.to_owned(),
         };
-        let mut lines = text[..whole].lines().enumerate();
-        let header = JournalHeader {
-            journal: JOURNAL_FORMAT,
-            mission: fingerprint.to_owned(),
-        };
-        match lines.next() {
-            None => journal.append_line(&serde_json::to_string(&header).map_err(|e| {
-                JournalError::Malformed {
+        let records = match parse(&text[..whole], path, fingerprint)? {
+            Some(records) => records,
+            None => {
+                let header = JournalHeader {
+                    journal: JOURNAL_FORMAT,
+                    mission: fingerprint.to_owned(),
+                };
+                let line = serde_json::to_string(&header).map_err(|e| JournalError::Malformed {
                     path: path.to_owned(),
                     line: 1,
                     reason: e.to_string(),
-                }
-            })?)?,
-            Some((_, line)) => {
-                let found: JournalHeader =
-                    serde_json::from_str(line).map_err(|e| JournalError::Malformed {
-                        path: path.to_owned(),
-                        line: 1,
-                        reason: format!("not a journal header ({e})"),
-                    })?;
-                if found.journal != JOURNAL_FORMAT {
-                    return Err(JournalError::Malformed {
-                        path: path.to_owned(),
-                        line: 1,
-                        reason: format!(
-                            "journal format {} (this planner writes {JOURNAL_FORMAT})",
-                            found.journal
-                        ),
-                    });
-                }
-                if found.mission != fingerprint {
-                    return Err(JournalError::OtherMission {
-                        path: path.to_owned(),
-                        expected: fingerprint.to_owned(),
-                        found: found.mission,
-                    });
-                }
+                })?;
+                journal.append_line(&line)?;
+                Vec::new()
             }
-        }
-        let records = lines
-            .map(|(i, line)| {
-                serde_json::from_str(line).map_err(|e| JournalError::Malformed {
-                    path: path.to_owned(),
-                    line: i + 1,
-                    reason: e.to_string(),
-                })
-            })
-            .collect::<Result<Vec<LookRecord>, _>>()?;
+        };
         Ok((
             journal,
             Recovered {

@@ -27,8 +27,8 @@ use mission::{MissionError, MissionFile};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 use transport::{
-    Ended, Flow, Inbox, Link, Outbox, SnapshotOutbox, StageLoop, TransportError, run_loop,
-    stop_flag,
+    Ended, Flow, HeartbeatSender, Inbox, Link, Outbox, SnapshotOutbox, StageLoop, TransportError,
+    run_loop, stop_flag,
 };
 
 /// Why the planner stage stopped with an error.
@@ -62,6 +62,26 @@ pub enum StageError {
         /// Why.
         reason: String,
     },
+}
+
+impl StageError {
+    /// Whether a restart would meet the same error: a bad mission or set-up, a journal of
+    /// another mission or that does not parse or replay, an output folder it may not write.
+    pub fn is_configuration(&self) -> bool {
+        match self {
+            StageError::Mission(_) | StageError::Setup(_) | StageError::Replay { .. } => true,
+            StageError::Journal(
+                JournalError::Malformed { .. } | JournalError::OtherMission { .. },
+            ) => true,
+            StageError::Journal(JournalError::Io { source, .. }) => matches!(
+                source.kind(),
+                std::io::ErrorKind::PermissionDenied
+                    | std::io::ErrorKind::ReadOnlyFilesystem
+                    | std::io::ErrorKind::NotADirectory
+            ),
+            StageError::Transport(_) | StageError::Result { .. } => false,
+        }
+    }
 }
 
 /// The detector's in-flight rates: the journal's looks counted against the target cell.
@@ -162,6 +182,7 @@ pub fn result(
         end,
         found,
         target_cell: target,
+        found_cell: found.then_some(here),
         found_col_row: found.then(|| grid.col_row(here)),
         found_xy_m: found.then_some(xy),
         found_lat_lon: if found { grid.to_geo(xy.0, xy.1) } else { None },
@@ -197,6 +218,7 @@ struct Ports {
     snapshots: SnapshotOutbox,
     detections: Inbox<Detection>,
     commands: Inbox<Command>,
+    heartbeat: HeartbeatSender,
 }
 
 /// The planner stage's state between loop turns: the mission, its journal and the ports.
@@ -382,6 +404,9 @@ fn record_sequence(record: &LookRecord) -> u64 {
 /// Runs the planner stage for the mission file at `mission_path` until the mission ends or
 /// the process is asked to stop.
 pub fn run(mission_path: &Path) -> Result<StageExit, StageError> {
+    // Before any port is opened: a stop request while the ports are being created is seen
+    // by the loop, instead of killing the process half-way through creating a service.
+    let stop = stop_flag()?;
     let mission_file = MissionFile::load(mission_path)?;
     let VehicleSetup {
         spec,
@@ -390,7 +415,6 @@ pub fn run(mission_path: &Path) -> Result<StageExit, StageError> {
         fingerprint,
     } = vehicle_setup(&mission_file)?;
     let stage = Stage::open(&mission_file, spec, &fingerprint)?;
-    let stop = stop_flag()?;
     // A telemetry stage already running learns the state of a (re)started planner.
     stage.sync()?;
     let mut flight = Flight {
@@ -439,6 +463,10 @@ impl StageLoop for Flight {
         }
     }
 
+    fn heartbeat(&mut self) -> Option<&mut HeartbeatSender> {
+        Some(&mut self.stage.ports.heartbeat)
+    }
+
     /// Applies commands and detections until the mission needs to wait: for the ground's
     /// word over a positive look, or for the pending look's detection.
     fn turn(&mut self) -> Result<Flow, StageError> {
@@ -479,7 +507,11 @@ impl StageLoop for Flight {
 struct Requests {
     rerequest: Duration,
     altitude_m: f64,
-    last_sent: Option<(u64, Instant)>,
+    /// The camera's clock speed (0: as fast as the loop allows).
+    time_scale: f64,
+    /// The pending look's sequence, when its waypoint was last sent, and how long to wait
+    /// for its detection before sending it again.
+    last_sent: Option<(u64, Instant, Duration)>,
     timed: Option<(u64, u64)>,
     samples: Vec<(u64, u64)>,
 }
@@ -489,50 +521,55 @@ impl Requests {
         Requests {
             rerequest: Duration::from_millis(mission.planner.rerequest_ms),
             altitude_m: mission.area.altitude_m,
+            time_scale: mission.camera.time_scale,
             last_sent: None,
             timed: None,
             samples: Vec::new(),
         }
     }
 
-    /// Sends `look`'s waypoint the first time, and again once `rerequest` passed without its
-    /// detection (the camera re-captures the same frame).
-    fn send_if_due(&mut self, stage: &Stage, look: &PlannedLook) -> Result<(), StageError> {
-        let resend = matches!(self.last_sent, Some((seq, _)) if seq == look.sequence);
-        let due = match self.last_sent {
-            Some((seq, at)) if seq == look.sequence => at.elapsed() >= self.rerequest,
-            _ => true,
+    /// How long to wait for the detection of `w` before sending it again: the wall time
+    /// the camera takes to fly and hover there at its clock speed, plus `rerequest_ms`.
+    fn patience(&self, w: &Waypoint) -> Duration {
+        let flight = if self.time_scale > 0.0 {
+            Duration::try_from_secs_f64(w.flight_s() / self.time_scale).unwrap_or(Duration::ZERO)
+        } else {
+            Duration::ZERO
         };
-        if !due {
-            return Ok(());
+        flight + self.rerequest
+    }
+
+    /// Sends `look`'s waypoint the first time, and again once its [`Requests::patience`]
+    /// passed without its detection (the camera re-captures the same frame).
+    fn send_if_due(&mut self, stage: &Stage, look: &PlannedLook) -> Result<(), StageError> {
+        if let Some((seq, at, patience)) = self.last_sent {
+            if seq == look.sequence {
+                if at.elapsed() < patience {
+                    return Ok(());
+                }
+                tracing::warn!(
+                    "no detection for look {} within {} ms: sending its waypoint again",
+                    look.sequence,
+                    patience.as_millis()
+                );
+            }
         }
-        if resend {
-            tracing::warn!(
-                "no detection for look {} within {} ms: sending its waypoint again",
-                look.sequence,
-                self.rerequest.as_millis()
-            );
-        }
-        stage
-            .ports
-            .waypoints
-            .send(waypoint(&stage.mission, look, self.altitude_m))?;
+        let w = waypoint(&stage.mission, look, self.altitude_m);
+        stage.ports.waypoints.send(w)?;
         if let Some((captured, detector_ns)) = self.timed.take() {
             self.samples
                 .push((wall_ns().saturating_sub(captured), detector_ns));
         }
-        self.last_sent = Some((look.sequence, Instant::now()));
+        self.last_sent = Some((look.sequence, Instant::now(), self.patience(&w)));
         Ok(())
     }
 
     /// How long to sleep on the detections' event: until the re-request is due, at most 200 ms.
     fn timeout(&self) -> Duration {
-        let waited = self
-            .last_sent
-            .map_or(Duration::ZERO, |(_, at)| at.elapsed());
-        self.rerequest
-            .saturating_sub(waited)
-            .min(Duration::from_millis(200))
+        let left = self.last_sent.map_or(self.rerequest, |(_, at, patience)| {
+            patience.saturating_sub(at.elapsed())
+        });
+        left.min(Duration::from_millis(200))
             .max(Duration::from_millis(1))
     }
 }
@@ -581,6 +618,7 @@ impl Stage {
             detections: link.inbox::<Detection>()?,
             // Commands wake the planner through the detections' listener (one shared event).
             commands: link.inbox_unwoken::<Command>()?,
+            heartbeat: HeartbeatSender::open(&link)?,
         };
         Ok(Stage {
             mission,
@@ -702,4 +740,57 @@ fn write_result(path: &Path, result: &MissionResult) -> Result<(), StageError> {
     let tmp = path.with_extension("json.tmp");
     std::fs::write(&tmp, text).map_err(|e| bad(e.to_string()))?;
     std::fs::rename(&tmp, path).map_err(|e| bad(e.to_string()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn requests(time_scale: f64) -> Requests {
+        Requests {
+            rerequest: Duration::from_millis(500),
+            altitude_m: 60.0,
+            time_scale,
+            last_sent: None,
+            timed: None,
+            samples: Vec::new(),
+        }
+    }
+
+    /// A 100 m leg at 20 m/s with 3 s of hover: 8 s of mission time.
+    fn leg() -> Waypoint {
+        Waypoint {
+            x_m: 100.0,
+            speed_mps: 20.0,
+            hover_s: 3.0,
+            ..Waypoint::default()
+        }
+    }
+
+    #[test]
+    fn a_waypoint_is_sent_again_only_after_the_look_could_have_been_flown() {
+        // At time scale 10 the camera takes 0.8 s to fly and hover: the planner waits that
+        // plus its 500 ms before sending again (it once re-sent 34 times in 96 looks).
+        assert_eq!(requests(10.0).patience(&leg()), Duration::from_millis(1300));
+        assert_eq!(requests(1.0).patience(&leg()), Duration::from_millis(8500));
+        // As fast as the loop allows: only the re-request time.
+        assert_eq!(requests(0.0).patience(&leg()), Duration::from_millis(500));
+        let mut r = requests(10.0);
+        r.last_sent = Some((1, Instant::now(), r.patience(&leg())));
+        assert_eq!(
+            r.timeout(),
+            Duration::from_millis(200),
+            "sleeps in steps of 200 ms"
+        );
+        r.last_sent = Some((
+            1,
+            Instant::now() - Duration::from_millis(1250),
+            r.patience(&leg()),
+        ));
+        assert!(
+            r.timeout() <= Duration::from_millis(50),
+            "{:?}",
+            r.timeout()
+        );
+    }
 }

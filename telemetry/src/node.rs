@@ -34,8 +34,8 @@ use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use transport::{
-    Flow, FrameInbox, FrameSample, Inbox, Link, Outbox, SnapshotInbox, StageLoop, TransportError,
-    live_nodes, run_loop, stop_flag,
+    Flow, FrameInbox, FrameSample, HeartbeatSender, Inbox, Link, Outbox, SnapshotInbox, StageLoop,
+    TransportError, live_nodes, run_loop, stop_flag,
 };
 use zenoh::Session;
 use zenoh::Wait;
@@ -67,6 +67,22 @@ pub enum StageError {
     /// The alert store failed.
     #[error(transparent)]
     Bridge(#[from] BridgeError),
+}
+
+impl StageError {
+    /// Whether a restart would meet the same error: a bad mission or telemetry section, a
+    /// session zenoh refuses (a TLS or access-control file, a listen port another program
+    /// holds), an alert store without room.
+    pub fn is_configuration(&self) -> bool {
+        match self {
+            StageError::Mission(_)
+            | StageError::NoTelemetry(_)
+            | StageError::Grid(_)
+            | StageError::Session(_)
+            | StageError::Bridge(BridgeError::NoSpace { .. }) => true,
+            StageError::Transport(_) | StageError::Zenoh(_) | StageError::Bridge(_) => false,
+        }
+    }
 }
 
 /// What the catch-up queryable answers from; the stage's thread keeps it current.
@@ -258,6 +274,7 @@ struct Telemetry {
     synced_at: Option<Instant>,
     have_snapshot: bool,
     searched: f64,
+    heartbeat: HeartbeatSender,
     _queryable: Queryable<()>,
     _commands_in: Subscriber<()>,
 }
@@ -339,6 +356,7 @@ impl Telemetry {
             synced_at: None,
             have_snapshot: false,
             searched: 0.0,
+            heartbeat: HeartbeatSender::open(link)?,
             _queryable: queryable,
             _commands_in: commands_in,
         })
@@ -647,6 +665,10 @@ impl StageLoop for Telemetry {
 
     fn timeout(&self) -> Duration {
         WAIT
+    }
+
+    fn heartbeat(&mut self) -> Option<&mut HeartbeatSender> {
+        Some(&mut self.heartbeat)
     }
 
     fn turn(&mut self) -> Result<Flow, StageError> {

@@ -182,6 +182,14 @@ pub struct Stage {
     pub command: PathBuf,
     /// `backoff_ms`, when given.
     pub backoff_ms: Option<u64>,
+    /// `max_restarts`, when given.
+    pub max_restarts: Option<u32>,
+    /// `restart_window_s`, when given.
+    pub restart_window_s: Option<f64>,
+    /// `hang_timeout_ms`, when given.
+    pub hang_timeout_ms: Option<u64>,
+    /// `args`, when not empty.
+    pub args: Vec<String>,
 }
 
 impl Mission {
@@ -343,6 +351,19 @@ impl Mission {
             if let Some(ms) = s.backoff_ms {
                 line(&mut t, "backoff_ms", &ms.to_string());
             }
+            if let Some(n) = s.max_restarts {
+                line(&mut t, "max_restarts", &n.to_string());
+            }
+            if let Some(w) = s.restart_window_s {
+                line(&mut t, "restart_window_s", &float(w));
+            }
+            if let Some(ms) = s.hang_timeout_ms {
+                line(&mut t, "hang_timeout_ms", &ms.to_string());
+            }
+            if !s.args.is_empty() {
+                let args: Vec<String> = s.args.iter().map(|a| format!("{a:?}")).collect();
+                line(&mut t, "args", &format!("[{}]", args.join(", ")));
+            }
         }
         t
     }
@@ -425,6 +446,10 @@ impl Stage {
             name: name.to_owned(),
             command: command.into(),
             backoff_ms: None,
+            max_restarts: None,
+            restart_window_s: None,
+            hang_timeout_ms: None,
+            args: Vec::new(),
         }
     }
 

@@ -454,8 +454,13 @@ pub fn strike_points(seed: u64, looks: u64, kills: usize) -> Vec<usize> {
 /// A test mission whose flight lasts at least `looks` looks (tries seeds from 100 on), for
 /// tests that must interrupt a mission under way.
 pub fn long_mission(name: &str, looks: u64) -> TestMission {
+    long_mission_with(name, looks, |_| {})
+}
+
+/// [`long_mission`] with `edit` applied to the mission before it is written.
+pub fn long_mission_with(name: &str, looks: u64, edit: impl Fn(&mut Mission)) -> TestMission {
     for seed in 100..140 {
-        let m = write_mission(name, seed);
+        let m = write_mission_with(name, seed, &edit);
         if fly_in_process(&m.file, looks).looks >= looks {
             return m;
         }

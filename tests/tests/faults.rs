@@ -85,7 +85,7 @@ fn no_stage_survives_a_killed_launch() {
     let _ = running.child.wait();
     assert_nothing_left(&m);
     // The stages stopped cleanly on their parent's death, so no node is left to clean either.
-    let cleaned = transport::clean_dead_nodes().expect("node list");
+    let cleaned = transport::clean_dead_nodes().expect("node list").cleaned;
     assert_eq!(
         cleaned, 0,
         "stages died without cleaning their shared memory"
@@ -107,7 +107,7 @@ fn ctrl_c_stops_every_stage_cleanly() {
     assert!(log(&m).contains("stopping every stage"), "{}", log(&m));
     assert_nothing_left(&m);
     assert_eq!(
-        transport::clean_dead_nodes().expect("node list"),
+        transport::clean_dead_nodes().expect("node list").cleaned,
         0,
         "a stage was killed instead of stopping cleanly"
     );

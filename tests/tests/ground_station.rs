@@ -105,10 +105,18 @@ fn a_click_on_reject_rules_the_cell_out_and_a_click_on_confirm_ends_the_mission(
             })
         };
         if cell == target {
-            page.click(&format!(
-                "#vehicle-{vehicle} button.confirm[data-look=\"{look}\"]"
-            ))
-            .expect("click Confirm");
+            // Confirm ends the search, so it asks for a second click.
+            let confirm = format!("#vehicle-{vehicle} button.confirm[data-look=\"{look}\"]");
+            page.click(&confirm).expect("click Confirm");
+            assert!(
+                !wait_for(Duration::from_millis(500), || m
+                    .file
+                    .output
+                    .result()
+                    .exists()),
+                "one click on Confirm already ended the mission"
+            );
+            page.click(&confirm).expect("click Confirm again");
             assert!(
                 wait_for(Duration::from_secs(20), || m.file.output.result().exists()),
                 "Confirm ends the mission; log:\n{}",

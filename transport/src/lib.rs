@@ -18,10 +18,10 @@ pub mod logging;
 pub mod stage_loop;
 
 pub use logging::init_logging;
-pub use stage_loop::{Ended, Flow, StageLoop, run_loop};
+pub use stage_loop::{Ended, Flow, HeartbeatSender, StageLoop, run_loop};
 
 use messages::{
-    AlertEvent, Command, CommandReply, Detection, FrameHeader, MapChange, MissionStatus,
+    AlertEvent, Command, CommandReply, Detection, FrameHeader, Heartbeat, MapChange, MissionStatus,
     SnapshotHeader, VehicleIdError, Waypoint, validate_vehicle_id,
 };
 use std::fmt::Debug;
@@ -45,6 +45,21 @@ pub const FRAME_BORROWED: usize = 1;
 /// Frames a camera may have on loan at once.
 pub const FRAME_LOANED: usize = 1;
 
+/// The exit status of a stage that met a configuration error no restart can clear (an empty
+/// frames folder, a foreign journal, a port another program holds): launch does not restart
+/// it. The value is `EX_CONFIG` of BSD's `sysexits.h`.
+pub const EXIT_CONFIG: i32 = 78;
+
+/// Logs `error` as a configuration error no restart can clear and exits the stage with
+/// [`EXIT_CONFIG`], so launch does not start it again.
+pub fn exit_on_configuration_error(error: &dyn std::fmt::Display) -> ! {
+    tracing::error!("{error:#} (a configuration error: launch will not restart this stage)");
+    std::process::exit(EXIT_CONFIG)
+}
+
+/// Most heartbeat senders: the four stages and their restarted successors.
+pub const HEARTBEAT_PUBLISHERS: usize = 8;
+
 /// Why a service could not be opened or used.
 #[derive(Debug, thiserror::Error)]
 pub enum TransportError {
@@ -61,6 +76,11 @@ pub enum TransportError {
         /// iceoryx2's error.
         message: String,
     },
+    /// A node's stage name that could be read as part of a vehicle id.
+    #[error(
+        "stage name {0:?} must be lower-case letters, digits and '_' (no '-', which ends the vehicle id in a node name)"
+    )]
+    BadStageName(String),
     /// A frame does not fit the publisher's slice.
     #[error("frame of {bytes} bytes exceeds the camera's maximum of {max} bytes")]
     FrameTooLarge {
@@ -92,6 +112,8 @@ pub trait Message: Debug + Copy + ZeroCopySend + 'static {
     /// The event its senders notify: the topic's own, unless several topics wake one
     /// receiver (the planner sleeps on one listener for detections and commands).
     const EVENT: &'static str = Self::TOPIC;
+    /// Most senders on the topic at once.
+    const PUBLISHERS: usize = MAX_PUBLISHERS;
 }
 
 /// The event that wakes the planner: detections and ground commands.
@@ -127,6 +149,10 @@ impl Message for MissionStatus {
     const TOPIC: &'static str = "status";
     const EVENT: &'static str = PLANNER_OUTPUT_EVENT;
 }
+impl Message for Heartbeat {
+    const TOPIC: &'static str = "heartbeat";
+    const PUBLISHERS: usize = HEARTBEAT_PUBLISHERS;
+}
 
 /// The topic frames travel on.
 pub const FRAMES_TOPIC: &str = "frames";
@@ -153,10 +179,15 @@ pub struct Link {
 }
 
 impl Link {
-    /// Creates the node `<stage>` for vehicle `vehicle`. Signal handling is left to the caller
-    /// (see [`stop_flag`]), and creating the node also cleans up what dead nodes left behind.
+    /// Creates the node `<vehicle>-<stage>` for vehicle `vehicle`. `stage` is lower-case
+    /// letters, digits and `_` (no `-`), so that [`live_nodes`] can tell vehicle `a`'s nodes
+    /// from vehicle `a-b`'s. Signal handling is left to the caller (see [`stop_flag`]), and
+    /// creating the node also cleans up what dead nodes left behind.
     pub fn open(vehicle: &str, stage: &str) -> Result<Link, TransportError> {
         validate_vehicle_id(vehicle)?;
+        if !is_stage_name(stage) {
+            return Err(TransportError::BadStageName(stage.to_owned()));
+        }
         set_log_level(LogLevel::Error);
         let node_name = format!("{vehicle}-{stage}");
         let name = NodeName::new(&node_name).map_err(ice("name the node", &node_name))?;
@@ -255,7 +286,7 @@ impl Link {
         self.node
             .service_builder(sn)
             .publish_subscribe::<T>()
-            .max_publishers(MAX_PUBLISHERS)
+            .max_publishers(T::PUBLISHERS)
             .max_subscribers(MAX_SUBSCRIBERS)
             .subscriber_max_buffer_size(MESSAGE_BUFFER)
             .subscriber_max_borrowed_samples(2)
@@ -549,42 +580,50 @@ impl SnapshotInbox {
     }
 }
 
-/// Removes what nodes of dead processes left in shared memory; returns how many were cleaned.
-pub fn clean_dead_nodes() -> Result<usize, TransportError> {
+/// What [`clean_dead_nodes`] did.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct DeadNodes {
+    /// Dead nodes whose resources were removed.
+    pub cleaned: usize,
+    /// Dead nodes whose resources could not be removed (a process killed while it was
+    /// creating a service leaves such a node), with iceoryx2's error for the last one. They
+    /// do not stop anyone else's services.
+    pub stuck: usize,
+    /// iceoryx2's error for the last stuck node.
+    pub last_error: Option<String>,
+}
+
+/// Removes what nodes of dead processes left in shared memory.
+pub fn clean_dead_nodes() -> Result<DeadNodes, TransportError> {
     set_log_level(LogLevel::Error);
-    let mut cleaned = 0;
-    let mut failure = None;
+    let mut out = DeadNodes::default();
     Node::<Ipc>::list(Config::global_config(), |state| {
         if let NodeState::Dead(view) = state {
             match view.try_remove_stale_resources() {
-                Ok(()) => cleaned += 1,
-                Err(e) => failure = Some(format!("{e:?}")),
+                Ok(()) => out.cleaned += 1,
+                Err(e) => {
+                    out.stuck += 1;
+                    out.last_error = Some(format!("{e:?}"));
+                }
             }
         }
         CallbackProgression::Continue
     })
     .map_err(ice("list the nodes", "all services"))?;
-    match failure {
-        Some(message) => Err(TransportError::Iceoryx {
-            action: "remove a dead node's resources",
-            service: "all services".into(),
-            message,
-        }),
-        None => Ok(cleaned),
-    }
+    Ok(out)
 }
 
-/// Names of the nodes alive whose name starts with `<vehicle>-`, for launch's shutdown check.
+/// Names of the live nodes of vehicle `vehicle` (`<vehicle>-<stage>`, matched on the whole id),
+/// for launch's check that no other launch flies it.
 pub fn live_nodes(vehicle: &str) -> Result<Vec<String>, TransportError> {
     set_log_level(LogLevel::Error);
-    let prefix = format!("{vehicle}-");
     let mut names = Vec::new();
     Node::<Ipc>::list(Config::global_config(), |state| {
         if let NodeState::Alive(view) = state {
             if let Some(details) = view.details().as_ref() {
-                let n = details.name().as_str().to_owned();
-                if n.starts_with(&prefix) {
-                    names.push(n);
+                let n = details.name().as_str();
+                if node_of_vehicle(n, vehicle) {
+                    names.push(n.to_owned());
                 }
             }
         }
@@ -592,6 +631,21 @@ pub fn live_nodes(vehicle: &str) -> Result<Vec<String>, TransportError> {
     })
     .map_err(ice("list the nodes", "all services"))?;
     Ok(names)
+}
+
+fn is_stage_name(stage: &str) -> bool {
+    !stage.is_empty()
+        && stage
+            .bytes()
+            .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'_')
+}
+
+/// Whether node `name` is a stage of vehicle `vehicle` (`<vehicle>-<stage>`, the whole id:
+/// vehicle `a`'s nodes are not vehicle `a-b`'s).
+fn node_of_vehicle(name: &str, vehicle: &str) -> bool {
+    name.strip_prefix(vehicle)
+        .and_then(|rest| rest.strip_prefix('-'))
+        .is_some_and(is_stage_name)
 }
 
 /// A flag set when the process is asked to stop (SIGINT or SIGTERM), for stages' loops.
@@ -606,4 +660,36 @@ pub fn stop_flag() -> Result<std::sync::Arc<std::sync::atomic::AtomicBool>, Tran
         },
     )?;
     Ok(flag)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn live_nodes_match_the_whole_vehicle_id() {
+        let vehicle = format!("lv{}", std::process::id());
+        let longer = format!("{vehicle}-x");
+        let _other = Link::open(&longer, "camera").expect("node of the longer id");
+        assert_eq!(
+            live_nodes(&vehicle).expect("node list"),
+            Vec::<String>::new(),
+            "vehicle {vehicle} is not vehicle {longer}"
+        );
+        let _own = Link::open(&vehicle, "planner").expect("node of the vehicle");
+        assert_eq!(
+            live_nodes(&vehicle).expect("node list"),
+            vec![format!("{vehicle}-planner")]
+        );
+        assert_eq!(
+            live_nodes(&longer).expect("node list"),
+            vec![format!("{longer}-camera")]
+        );
+    }
+
+    #[test]
+    fn a_stage_name_with_a_dash_is_refused() {
+        let e = Link::open("v1", "x-camera").err().expect("refused");
+        assert!(matches!(e, TransportError::BadStageName(_)), "{e}");
+    }
 }

@@ -5,11 +5,13 @@
 //! [`StageLoop::wait`]; [`run_loop`] owns the rest, the same way for every stage: the stop
 //! flag is looked at before each turn, a wait that fails (a signal interrupts iceoryx2's wait
 //! before the stop handler's thread has set the flag) counts as a wake-up, and only
-//! [`MAX_FAILED_WAITS`] failures in a row end the loop with the wait's error.
+//! [`MAX_FAILED_WAITS`] failures in a row end the loop with the wait's error. A stage that has
+//! a [`HeartbeatSender`] sends its heartbeat from the loop, so launch sees it turn.
 
-use crate::TransportError;
+use crate::{Link, Outbox, TransportError};
+use messages::{HEARTBEAT_PERIOD_MS, Heartbeat, WIRE_VERSION};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 /// The longest sleep on a wake-up event before the stop flag is looked at again.
 pub const WAIT: Duration = Duration::from_millis(200);
@@ -56,6 +58,60 @@ pub trait StageLoop {
     fn on_stop(&mut self) -> Result<(), Self::Error> {
         Ok(())
     }
+
+    /// The stage's heartbeat, sent from the loop; none by default (a loop under test).
+    fn heartbeat(&mut self) -> Option<&mut HeartbeatSender> {
+        None
+    }
+}
+
+/// Sends this process's [`Heartbeat`] at most every [`HEARTBEAT_PERIOD_MS`] (the loop calls
+/// [`HeartbeatSender::beat`] after every turn and every wake-up, which come at least every
+/// [`WAIT`]).
+pub struct HeartbeatSender {
+    outbox: Outbox<Heartbeat>,
+    pid: u32,
+    turns: u64,
+    last: Option<Instant>,
+    failed: bool,
+}
+
+impl HeartbeatSender {
+    /// A heartbeat sender on `link`'s vehicle.
+    pub fn open(link: &Link) -> Result<HeartbeatSender, TransportError> {
+        Ok(HeartbeatSender {
+            outbox: link.outbox::<Heartbeat>()?,
+            pid: std::process::id(),
+            turns: 0,
+            last: None,
+            failed: false,
+        })
+    }
+
+    /// Counts a turn and sends the heartbeat when one is due. A failed send is logged once
+    /// and otherwise ignored: the stage's work matters more than its heartbeat, and launch
+    /// restarts a stage whose heartbeat stays away.
+    pub fn beat(&mut self) {
+        self.turns += 1;
+        let period = Duration::from_millis(HEARTBEAT_PERIOD_MS);
+        if self.last.is_some_and(|at| at.elapsed() < period) {
+            return;
+        }
+        let sent = self.outbox.send(Heartbeat {
+            turns: self.turns,
+            pid: self.pid,
+            version: WIRE_VERSION,
+        });
+        match sent {
+            Ok(()) => self.failed = false,
+            Err(e) if !self.failed => {
+                tracing::warn!("cannot send the heartbeat: {e}");
+                self.failed = true;
+            }
+            Err(_) => {}
+        }
+        self.last = Some(Instant::now());
+    }
 }
 
 /// Runs `stage` until a turn says [`Flow::Done`] or `stop` is set: turn, sleep, turn, ….
@@ -69,6 +125,9 @@ pub fn run_loop<S: StageLoop>(stage: &mut S, stop: &AtomicBool) -> Result<Ended,
         }
         if stage.turn()? == Flow::Done {
             return Ok(Ended::Done);
+        }
+        if let Some(heartbeat) = stage.heartbeat() {
+            heartbeat.beat();
         }
         match stage.wait(stage.timeout()) {
             Ok(()) => failed_waits = 0,

@@ -1,9 +1,8 @@
 //! Replay of a folder of images, one per waypoint.
 
-use super::{FrameSet, FrameSource, OutputSpec, Shot, arrival_time_ns};
+use super::{FlightWatch, FrameSet, FrameSource, OutputSpec, Shot, arrival_time_ns};
 use crate::CameraError;
 use messages::Waypoint;
-use std::sync::atomic::AtomicBool;
 
 /// Replays a folder's images in name order: waypoint sequence `s` (from 1) shows image
 /// `(s − 1) mod n`. Waypoint sequences are look numbers, so this is the k-th image for the
@@ -35,7 +34,7 @@ impl FrameSource for FolderSource {
         &mut self,
         w: &Waypoint,
         out: &mut [u8],
-        _stop: &AtomicBool,
+        _watch: &mut FlightWatch<'_>,
     ) -> Result<Shot, CameraError> {
         let index = self.index(w.sequence);
         self.frames.write(index, out);

@@ -8,6 +8,30 @@ use image::{DynamicImage, ImageFormat, ImageReader};
 use messages::PixelFormat;
 use std::path::{Path, PathBuf};
 
+/// The image files of `dir` (by extension), in file-name order; an error when it cannot be
+/// listed or holds none. Launch calls it (through [`crate::check_frames`]) before anything
+/// starts, so an empty folder is refused at once.
+pub fn image_paths(dir: &Path) -> Result<Vec<PathBuf>, CameraError> {
+    let read_dir = |source| CameraError::ReadDir {
+        dir: dir.to_owned(),
+        source,
+    };
+    let mut paths: Vec<PathBuf> = Vec::new();
+    for entry in std::fs::read_dir(dir).map_err(read_dir)? {
+        let path = entry.map_err(read_dir)?.path();
+        if path.is_file() && ImageFormat::from_path(&path).is_ok() {
+            paths.push(path);
+        }
+    }
+    paths.sort_by(|a, b| a.file_name().cmp(&b.file_name()));
+    if paths.is_empty() {
+        return Err(CameraError::NoImages {
+            dir: dir.to_owned(),
+        });
+    }
+    Ok(paths)
+}
+
 /// Images ready to show, in file-name order, each exactly one output frame long.
 ///
 /// Memory: one output frame per image (80 images at 3840×2160 RGB8 take 2 GB), since frames
@@ -25,23 +49,7 @@ impl FrameSet {
     /// (bilinear, aspect ratio not kept). An image that cannot be decoded is an error naming
     /// it; a folder with no images is an error.
     pub fn load(dir: &Path, spec: OutputSpec) -> Result<FrameSet, CameraError> {
-        let read_dir = |source| CameraError::ReadDir {
-            dir: dir.to_owned(),
-            source,
-        };
-        let mut paths: Vec<PathBuf> = Vec::new();
-        for entry in std::fs::read_dir(dir).map_err(read_dir)? {
-            let path = entry.map_err(read_dir)?.path();
-            if path.is_file() && ImageFormat::from_path(&path).is_ok() {
-                paths.push(path);
-            }
-        }
-        paths.sort_by(|a, b| a.file_name().cmp(&b.file_name()));
-        if paths.is_empty() {
-            return Err(CameraError::NoImages {
-                dir: dir.to_owned(),
-            });
-        }
+        let paths = image_paths(dir)?;
         let mut set = FrameSet {
             names: Vec::with_capacity(paths.len()),
             pixels: Vec::with_capacity(paths.len()),

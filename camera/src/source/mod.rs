@@ -7,7 +7,7 @@
 //! - [`FolderSource`]: replays a folder's images in name order, one per waypoint.
 
 mod folder;
-mod frames;
+pub(crate) mod frames;
 mod sim;
 
 pub use folder::FolderSource;
@@ -87,13 +87,31 @@ pub trait FrameSource: Send {
 
     /// Takes the vehicle to `waypoint` and writes the frame seen there into `out`, every one
     /// of its [`OutputSpec::frame_bytes`] bytes. A source that really waits for the flight
-    /// returns [`CameraError::Stopped`] as soon as `stop` is set.
+    /// asks `watch` whether to go on while it waits, and returns [`CameraError::Stopped`] as
+    /// soon as it says no.
     fn capture(
         &mut self,
         waypoint: &Waypoint,
         out: &mut [u8],
-        stop: &AtomicBool,
+        watch: &mut FlightWatch<'_>,
     ) -> Result<Shot, CameraError>;
+}
+
+/// What a source minds while it waits for a flight: the stop flag, and the sign of life it
+/// gives meanwhile (the stage's heartbeat, so launch does not take a long leg for a hang).
+pub struct FlightWatch<'a> {
+    /// Set when the process is asked to stop.
+    pub stop: &'a AtomicBool,
+    /// Called every time the source looks at the stop flag.
+    pub alive: &'a mut dyn FnMut(),
+}
+
+impl FlightWatch<'_> {
+    /// Gives the sign of life, then says whether to keep flying (the stop flag is not set).
+    pub fn keep_flying(&mut self) -> bool {
+        (self.alive)();
+        !self.stop.load(std::sync::atomic::Ordering::SeqCst)
+    }
 }
 
 /// Refuses a waypoint no vehicle can fly to: another wire version, a position that is not a
@@ -133,15 +151,9 @@ pub fn check_waypoint(w: &Waypoint) -> Result<(), CameraError> {
 /// Mission time of the photo at `w`: departure + distance / speed + hover, nanoseconds
 /// (saturating at `u64::MAX`). Call it on a checked waypoint.
 pub fn arrival_time_ns(w: &Waypoint) -> u64 {
-    let flight_ns = flight_s(w) * 1e9;
+    let flight_ns = w.flight_s() * 1e9;
     // `as` saturates for floats; the flight time is finite and non-negative on a checked waypoint.
     w.depart_time_ns.saturating_add(flight_ns as u64)
-}
-
-/// Seconds from departure to the photo: distance / speed + hover.
-fn flight_s(w: &Waypoint) -> f64 {
-    let distance = (w.x_m - w.from_x_m).hypot(w.y_m - w.from_y_m);
-    distance / w.speed_mps + w.hover_s
 }
 
 #[cfg(test)]

@@ -1,10 +1,9 @@
 //! The simulated vehicle and world: flies to each waypoint and shows a real frame there.
 
-use super::{FrameSet, FrameSource, OutputSpec, Shot, arrival_time_ns, flight_s};
+use super::{FlightWatch, FrameSet, FrameSource, OutputSpec, Shot, arrival_time_ns};
 use crate::CameraError;
 use messages::{CellId, Waypoint};
 use mission::mix64;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 /// Longest single sleep while flying, so that a stop request is seen within this time.
@@ -68,18 +67,18 @@ impl SimSource {
         self.target_cell
     }
 
-    /// Waits the flight's real time; false when `stop` was set meanwhile.
-    fn fly(&self, w: &Waypoint, stop: &AtomicBool) -> bool {
+    /// Waits the flight's real time; false when `watch` said to stop meanwhile.
+    fn fly(&self, w: &Waypoint, watch: &mut FlightWatch<'_>) -> bool {
         if self.time_scale <= 0.0 {
             return true;
         }
-        let secs = flight_s(w) / self.time_scale;
+        let secs = w.flight_s() / self.time_scale;
         let Ok(wait) = Duration::try_from_secs_f64(secs) else {
             return true;
         };
         let until = Instant::now() + wait;
         loop {
-            if stop.load(Ordering::SeqCst) {
+            if !watch.keep_flying() {
                 return false;
             }
             let left = until.saturating_duration_since(Instant::now());
@@ -100,7 +99,7 @@ impl FrameSource for SimSource {
         &mut self,
         w: &Waypoint,
         out: &mut [u8],
-        stop: &AtomicBool,
+        watch: &mut FlightWatch<'_>,
     ) -> Result<Shot, CameraError> {
         if w.cell as usize >= self.cells {
             return Err(CameraError::BadWaypoint {
@@ -112,7 +111,7 @@ impl FrameSource for SimSource {
             });
         }
         if self.at != Some(w.sequence) {
-            if !self.fly(w, stop) {
+            if !self.fly(w, watch) {
                 return Err(CameraError::Stopped {
                     sequence: w.sequence,
                 });

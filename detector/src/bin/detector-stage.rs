@@ -23,9 +23,13 @@ fn main() -> Result<()> {
     let cli = Cli::parse();
     transport::init_logging();
     let _stage = tracing::info_span!("detector").entered();
+    // A bad mission file or detector section stays bad: launch is told not to restart.
     let mission = MissionFile::load(&cli.mission)
-        .with_context(|| format!("loading mission {}", cli.mission.display()))?;
-    let config = NodeConfig::from_mission(&mission).context("reading the detector settings")?;
+        .with_context(|| format!("loading mission {}", cli.mission.display()))
+        .unwrap_or_else(|e| transport::exit_on_configuration_error(&e));
+    let config = NodeConfig::from_mission(&mission)
+        .context("reading the detector settings")
+        .unwrap_or_else(|e| transport::exit_on_configuration_error(&e));
     let stop = transport::stop_flag().context("installing the stop handler")?;
     let mut stage = Stage::open(&config)
         .with_context(|| format!("starting with model {}", config.model.display()))?;

@@ -19,6 +19,12 @@ fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     transport::init_logging();
     let _stage = tracing::info_span!("telemetry").entered();
-    telemetry::node::run(&args.mission)
-        .with_context(|| format!("telemetry stage for {}", args.mission.display()))
+    let context = || format!("telemetry stage for {}", args.mission.display());
+    match telemetry::node::run(&args.mission) {
+        // A restart would meet the same error: launch is told not to restart.
+        Err(e) if e.is_configuration() => {
+            transport::exit_on_configuration_error(&anyhow::Error::new(e).context(context()))
+        }
+        ran => ran.with_context(context),
+    }
 }

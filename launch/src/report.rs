@@ -1,0 +1,145 @@
+//! The end-of-mission report launch prints: how the mission ended, where the target was
+//! confirmed, the course's time and energy, and the detector's and loop's figures.
+
+use crate::supervise::Outcome;
+use mission::result::MissionResult;
+use std::fmt::Write;
+
+/// The report of `outcome` after `wall_s` seconds of wall time; `simulated` when the world
+/// (and so the target's cell) is the simulator's.
+pub fn report(outcome: &Outcome, wall_s: f64, simulated: bool) -> String {
+    match outcome {
+        Outcome::Finished(r) => finished(r, wall_s, simulated),
+        Outcome::Interrupted => "mission interrupted; every stage stopped\n".to_owned(),
+        Outcome::Failed(why) => format!("mission failed: {why}\n"),
+        Outcome::Refused(why) => format!("mission refused: {why}\n"),
+    }
+}
+
+fn finished(r: &MissionResult, wall_s: f64, simulated: bool) -> String {
+    let mut t = String::new();
+    let verdict = if r.found {
+        "TARGET FOUND"
+    } else {
+        "target not found"
+    };
+    let _ = writeln!(t, "mission {}: {verdict}", r.vehicle);
+    if let (Some(cell), Some((c, row)), Some((x, y))) =
+        (r.found_cell, r.found_col_row, r.found_xy_m)
+    {
+        let _ = write!(
+            t,
+            "  where: cell {cell} (column {c}, row {row}), {x:.1} m east, {y:.1} m north"
+        );
+        match r.found_lat_lon {
+            Some((lat, lon)) => {
+                let _ = writeln!(t, ", {lat:.6}°, {lon:.6}°");
+            }
+            None => t.push('\n'),
+        }
+        if simulated && cell != r.target_cell {
+            let _ = writeln!(
+                t,
+                "  NOTE: the ground confirmed cell {cell}, but the simulated target is in cell {}: the confirmed photo was a false alarm",
+                r.target_cell
+            );
+        }
+    }
+    let _ = writeln!(
+        t,
+        "  ended: {:?} at mission time {:.0} s ({:.1} min), wall time {wall_s:.1} s",
+        r.end,
+        r.time_s,
+        r.time_s / 60.0
+    );
+    let _ = writeln!(t, "  energy: {:.1} kJ", r.energy_j / 1e3);
+    let _ = writeln!(
+        t,
+        "  photos: {} ({} false alarms checked by the ground team), planner {}",
+        r.looks, r.false_alarms, r.planner
+    );
+    let f = &r.in_flight;
+    let _ = writeln!(
+        t,
+        "  detector in flight: e_d {:.3} ({} missed of {} photos of the target), e_f {:.3} ({} of {} empty photos); model card: e_d {:.3}, e_f {:.3}",
+        f.e_d,
+        f.missed,
+        f.target_looks,
+        f.e_f,
+        f.false_alarms,
+        f.empty_looks,
+        r.card_e_d,
+        r.card_e_f
+    );
+    let m = &r.timing;
+    let _ = writeln!(
+        t,
+        "  loop per cell (frame published → next waypoint, {} looks): median {:.2} ms, p99 {:.2} ms; detector {:.2} ms median; IPC and planning {:.2} ms median, {:.2} ms p99",
+        m.looks,
+        m.loop_median_ms,
+        m.loop_p99_ms,
+        m.detector_median_ms,
+        m.overhead_median_ms,
+        m.overhead_p99_ms
+    );
+    t
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mission::result::{InFlightRates, LoopTiming, MissionEnd};
+
+    /// The ground confirmed cell 1361 (column 33, row 21) while the hiker is in cell 2983.
+    fn confirmed_false_alarm() -> MissionResult {
+        MissionResult {
+            vehicle: "uav1".into(),
+            planner: "gain-rate".into(),
+            end: MissionEnd::Found,
+            found: true,
+            target_cell: 2983,
+            found_cell: Some(1361),
+            found_col_row: Some((17, 21)),
+            found_xy_m: Some((554.5, 544.6)),
+            found_lat_lon: None,
+            time_s: 1200.0,
+            energy_j: 2e5,
+            looks: 96,
+            false_alarms: 1,
+            visited: vec![],
+            final_map: vec![],
+            in_flight: InFlightRates::default(),
+            card_e_d: 0.4,
+            card_e_f: 0.04,
+            timing: LoopTiming::default(),
+        }
+    }
+
+    #[test]
+    fn the_report_names_the_confirmed_cell_and_says_when_it_is_not_the_target() {
+        let r = confirmed_false_alarm();
+        let text = report(&Outcome::Finished(Box::new(r.clone())), 10.0, true);
+        assert!(
+            text.contains("where: cell 1361 (column 17, row 21), 554.5 m east"),
+            "{text}"
+        );
+        assert!(!text.contains("cell 2983 (column"), "{text}");
+        assert!(
+            text.contains("the simulated target is in cell 2983"),
+            "{text}"
+        );
+        // A real world has no simulated target to compare with.
+        let text = report(&Outcome::Finished(Box::new(r.clone())), 10.0, false);
+        assert!(!text.contains("simulated target"), "{text}");
+        // The right cell confirmed: no note.
+        let right = MissionResult {
+            found_cell: Some(2983),
+            ..r
+        };
+        let text = report(&Outcome::Finished(Box::new(right)), 10.0, true);
+        assert!(
+            text.contains("where: cell 2983") && !text.contains("NOTE"),
+            "{text}"
+        );
+    }
+}
