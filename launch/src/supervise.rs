@@ -213,8 +213,9 @@ pub fn check_listen_ports(listen: &[String]) -> Result<(), LaunchError> {
     Ok(())
 }
 
-/// When each stage's process last sent its heartbeat, by process id.
-type Beats = Arc<Mutex<HashMap<u32, Instant>>>;
+/// When each stage's process last sent its heartbeat, by process id; `None` until the
+/// watcher has opened its heartbeat port (without it no stage is taken for hung).
+type Beats = Arc<Mutex<Option<HashMap<u32, Instant>>>>;
 
 /// Follows the vehicle's status topic (progress) and its stages' heartbeats until `done`.
 fn watch_status(
@@ -230,7 +231,12 @@ fn watch_status(
             Ok((link, status, heartbeats))
         });
         let (_link, status, heartbeats) = match ports {
-            Ok(v) => v,
+            Ok(v) => {
+                if let Ok(mut map) = beats.lock() {
+                    *map = Some(HashMap::new());
+                }
+                v
+            }
             Err(e) => {
                 let _ = events.send(Event::Line(format!(
                     "[launch] no progress display and no hang watch: {e}"
@@ -245,10 +251,12 @@ fn watch_status(
             let (Ok(list), Ok(beat_list)) = (status.drain(), heartbeats.drain()) else {
                 break;
             };
-            if let Ok(mut map) = beats.lock() {
+            if let Ok(mut guard) = beats.lock() {
                 let now = Instant::now();
-                for b in beat_list {
-                    map.insert(b.pid, now);
+                if let Some(map) = guard.as_mut() {
+                    for b in beat_list {
+                        map.insert(b.pid, now);
+                    }
                 }
             }
             if let Some(s) = list.last() {
@@ -510,12 +518,15 @@ fn show_status(ctx: &Supervision, s: &MissionStatus) {
 /// Kills (SIGKILL, the whole process group) every stage whose heartbeat has stayed away for
 /// its hang timeout; [`reap`] then restarts it by its policy.
 fn kill_hung(ctx: &Supervision, stages: &mut BTreeMap<String, Stage>) {
-    let Ok(beats) = ctx.beats.lock() else {
+    let Ok(guard) = ctx.beats.lock() else {
+        return;
+    };
+    let Some(beats) = guard.as_ref() else {
         return;
     };
     let now = Instant::now();
     for (name, stage) in stages.iter_mut() {
-        if stage.killed_as_hung || stage.hung_at(&beats).is_none_or(|at| at > now) {
+        if stage.killed_as_hung || stage.hung_at(beats).is_none_or(|at| at > now) {
             continue;
         }
         let Some(child) = stage.child.as_ref() else {
@@ -550,8 +561,10 @@ fn reap(
         };
         let pid = child.id();
         stage.child = None;
-        if let Ok(mut beats) = ctx.beats.lock() {
-            beats.remove(&pid);
+        if let Ok(mut guard) = ctx.beats.lock() {
+            if let Some(beats) = guard.as_mut() {
+                beats.remove(&pid);
+            }
         }
         let exit = Exit::from_status(status);
         if name == "planner" && exit == Exit::Success {
