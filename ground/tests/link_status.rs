@@ -7,19 +7,20 @@
 
 mod common;
 
-use common::pki::{make_ca, make_leaf};
 use groundlink::keys::{Topic, alive_key, key};
 use groundlink::security::TlsFiles;
 use groundlink::session::open_session;
 use groundlink::wire::{MissionState, StatusMsg};
 use mission::TlsConfig;
 use serde_json::Value;
+use std::path::Path;
 use std::process::{Command, Output, Stdio};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 use testkit::TempDir;
+use testkit::pki::{Ca, make_ca};
 use zenoh::Wait;
 
 /// How long the station waits for a vehicle in the failing cases.
@@ -225,7 +226,7 @@ struct Pki {
     ground: TlsFiles,
 }
 
-fn pki(tag: &str) -> (Pki, common::pki::Ca) {
+fn pki(tag: &str) -> (Pki, Ca) {
     let dir = TempDir::new(&format!("ground-link-{tag}"));
     let ca = make_ca(dir.path(), "mission");
     let names = ["localhost", "127.0.0.1"];
@@ -346,4 +347,14 @@ fn the_stations_access_control_refusing_the_vehicle_is_reported() {
         "{r}"
     );
     assert!(stderr.contains("access control refused"), "{stderr}");
+}
+
+/// [`testkit::pki::make_leaf`] as the station's TLS files.
+fn make_leaf(dir: &Path, cn: &str, sans: &[&str], ca: &Ca, trust: &Path) -> TlsFiles {
+    let leaf = testkit::pki::make_leaf(dir, cn, sans, ca, trust);
+    TlsFiles {
+        root_ca: leaf.root_ca,
+        cert: leaf.cert,
+        key: leaf.key,
+    }
 }

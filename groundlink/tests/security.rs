@@ -3,7 +3,7 @@
 //! peers — the ground station (its own certificate), an intruder (a certificate of the same CA
 //! with the wrong common name), a peer holding the vehicle's own certificate (CN `uav1`), a
 //! rogue (a certificate named `ground-station` but signed by another CA) and a plain `tcp/`
-//! peer. Certificates are made here with rcgen.
+//! peer. Certificates are made with rcgen (`testkit::pki`).
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -12,11 +12,8 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use groundlink::security::{TlsFiles, session_config};
-use rcgen::{
-    BasicConstraints, CertificateParams, DnType, ExtendedKeyUsagePurpose, IsCa, Issuer, KeyPair,
-    KeyUsagePurpose,
-};
 use testkit::TempDir;
+use testkit::pki::{Ca, make_ca};
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::pubsub::Subscriber;
 use zenoh::sample::{Sample, SampleKind};
@@ -29,55 +26,14 @@ const CMD_KEY: &str = "sar/uav1/cmd";
 const STATE_KEY: &str = "sar/uav1/state";
 const ALIVE_KEY: &str = "sar/uav1/alive/telemetry";
 
-/// A certificate authority: its certificate written as `<name>-ca.pem`, and the issuer that
-/// signs leaf certificates.
-struct Ca {
-    cert_path: PathBuf,
-    issuer: Issuer<'static, KeyPair>,
-}
-
-fn make_ca(dir: &Path, name: &str) -> Ca {
-    let mut params = CertificateParams::new(Vec::<String>::new()).expect("CA params");
-    params.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
-    params.distinguished_name.push(DnType::CommonName, name);
-    params.key_usages = vec![
-        KeyUsagePurpose::KeyCertSign,
-        KeyUsagePurpose::CrlSign,
-        KeyUsagePurpose::DigitalSignature,
-    ];
-    let key = KeyPair::generate().expect("CA key");
-    let cert = params.self_signed(&key).expect("self-sign CA");
-    let cert_path = dir.join(format!("{name}-ca.pem"));
-    std::fs::write(&cert_path, cert.pem()).expect("write CA");
-    Ca {
-        cert_path,
-        issuer: Issuer::new(params, key),
-    }
-}
-
 /// A leaf certificate with common name `cn`, signed by `ca`, valid as both TLS server and
 /// client for `localhost` and 127.0.0.1; `trust` is the root CA its holder trusts.
 fn make_leaf(dir: &Path, cn: &str, ca: &Ca, trust: &Path) -> TlsFiles {
-    let mut params = CertificateParams::new(vec!["localhost".to_string(), "127.0.0.1".to_string()])
-        .expect("leaf params");
-    params.distinguished_name.push(DnType::CommonName, cn);
-    params.use_authority_key_identifier_extension = true;
-    params.key_usages = vec![KeyUsagePurpose::DigitalSignature];
-    params.extended_key_usages = vec![
-        ExtendedKeyUsagePurpose::ServerAuth,
-        ExtendedKeyUsagePurpose::ClientAuth,
-    ];
-    let key = KeyPair::generate().expect("leaf key");
-    let cert = params.signed_by(&key, &ca.issuer).expect("sign leaf");
-    let stem = dir.join(cn);
-    let cert_path = stem.with_extension("crt.pem");
-    let key_path = stem.with_extension("key.pem");
-    std::fs::write(&cert_path, cert.pem()).expect("write cert");
-    std::fs::write(&key_path, key.serialize_pem()).expect("write key");
+    let leaf = testkit::pki::make_leaf(dir, cn, &["localhost", "127.0.0.1"], ca, trust);
     TlsFiles {
-        root_ca: trust.to_path_buf(),
-        cert: cert_path,
-        key: key_path,
+        root_ca: leaf.root_ca,
+        cert: leaf.cert,
+        key: leaf.key,
     }
 }
 

@@ -11,6 +11,7 @@
 //! take it as a dev-dependency.
 
 pub mod mission;
+pub mod pki;
 
 pub use mission::Mission;
 pub use nix::errno::Errno;

@@ -8,4 +8,3 @@
 pub mod chrome;
 pub mod fixture;
 pub mod http;
-pub mod pki;

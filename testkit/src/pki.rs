@@ -1,7 +1,6 @@
-//! Certificates for the link tests, made with rcgen: a CA, and leaf certificates for TLS
+//! Certificates for the TLS tests, made with rcgen: a CA, and leaf certificates for TLS
 //! server and client use with the names given.
 
-use groundlink::security::TlsFiles;
 use rcgen::{
     BasicConstraints, CertificateParams, DnType, ExtendedKeyUsagePurpose, IsCa, Issuer, KeyPair,
     KeyUsagePurpose,
@@ -35,9 +34,20 @@ pub fn make_ca(dir: &Path, name: &str) -> Ca {
     }
 }
 
+/// A leaf certificate's files, and the root CA its holder trusts.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct LeafFiles {
+    /// The CA certificate the holder trusts.
+    pub root_ca: PathBuf,
+    /// `<cn>.crt.pem`.
+    pub cert: PathBuf,
+    /// `<cn>.key.pem`.
+    pub key: PathBuf,
+}
+
 /// A leaf with common name `cn` for the host names `sans`, signed by `ca`, written into
 /// `dir` as `<cn>.crt.pem` and `<cn>.key.pem`; its holder trusts `trust`.
-pub fn make_leaf(dir: &Path, cn: &str, sans: &[&str], ca: &Ca, trust: &Path) -> TlsFiles {
+pub fn make_leaf(dir: &Path, cn: &str, sans: &[&str], ca: &Ca, trust: &Path) -> LeafFiles {
     let names: Vec<String> = sans.iter().map(|s| (*s).to_owned()).collect();
     let mut params = CertificateParams::new(names).expect("leaf params");
     params.distinguished_name.push(DnType::CommonName, cn);
@@ -54,7 +64,7 @@ pub fn make_leaf(dir: &Path, cn: &str, sans: &[&str], ca: &Ca, trust: &Path) -> 
     let key_path = stem.with_extension("key.pem");
     std::fs::write(&cert_path, cert.pem()).expect("write cert");
     std::fs::write(&key_path, key.serialize_pem()).expect("write key");
-    TlsFiles {
+    LeafFiles {
         root_ca: trust.to_path_buf(),
         cert: cert_path,
         key: key_path,
