@@ -282,14 +282,21 @@ struct Stage {
 }
 
 impl Stage {
+    /// The running process's last sign of life: its last heartbeat, or its start before its
+    /// first; and whether it has beaten yet.
+    fn last_heard(&self, child: &Child, beats: &HashMap<u32, Instant>) -> (Instant, bool) {
+        beats
+            .get(&child.id())
+            .map_or((self.started, false), |&at| (at, true))
+    }
+
     /// When the running process counts as hung: a hang timeout after its last heartbeat,
     /// or [`START_ALLOWANCE`] of them after its start before its first.
-    fn hung_at(&self, beats: &HashMap<u32, Instant>) -> Option<Instant> {
+    fn hung_at(&self, child: &Child, beats: &HashMap<u32, Instant>) -> Option<Instant> {
         let timeout = self.hang_timeout?;
-        let pid = self.child.as_ref()?.id();
-        Some(match beats.get(&pid) {
-            Some(&at) => at.max(self.started) + timeout,
-            None => self.started + timeout * START_ALLOWANCE,
+        Some(match self.last_heard(child, beats) {
+            (at, true) => at + timeout,
+            (started, false) => started + timeout * START_ALLOWANCE,
         })
     }
 }
@@ -526,13 +533,13 @@ fn kill_hung(ctx: &Supervision, stages: &mut BTreeMap<String, Stage>) {
     };
     let now = Instant::now();
     for (name, stage) in stages.iter_mut() {
-        if stage.killed_as_hung || stage.hung_at(beats).is_none_or(|at| at > now) {
-            continue;
-        }
         let Some(child) = stage.child.as_ref() else {
             continue;
         };
-        let quiet = beats.get(&child.id()).map_or(stage.started, |&at| at);
+        if stage.killed_as_hung || stage.hung_at(child, beats).is_none_or(|at| at > now) {
+            continue;
+        }
+        let (quiet, _) = stage.last_heard(child, beats);
         say(
             ctx.bar,
             format!(

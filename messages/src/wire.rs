@@ -63,6 +63,17 @@ impl Waypoint {
         let distance = (self.x_m - self.from_x_m).hypot(self.y_m - self.from_y_m);
         distance / self.speed_mps + self.hover_s
     }
+
+    /// Wall time of [`Waypoint::flight_s`] for a simulated camera whose clock runs
+    /// `time_scale` times real time; zero when it does not wait (`time_scale` 0) or the
+    /// time is not a duration.
+    pub fn flight_wall_time(&self, time_scale: f64) -> std::time::Duration {
+        if time_scale <= 0.0 {
+            return std::time::Duration::ZERO;
+        }
+        std::time::Duration::try_from_secs_f64(self.flight_s() / time_scale)
+            .unwrap_or(std::time::Duration::ZERO)
+    }
 }
 
 /// Length of [`Detection::model_id`].

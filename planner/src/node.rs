@@ -531,12 +531,7 @@ impl Requests {
     /// How long to wait for the detection of `w` before sending it again: the wall time
     /// the camera takes to fly and hover there at its clock speed, plus `rerequest_ms`.
     fn patience(&self, w: &Waypoint) -> Duration {
-        let flight = if self.time_scale > 0.0 {
-            Duration::try_from_secs_f64(w.flight_s() / self.time_scale).unwrap_or(Duration::ZERO)
-        } else {
-            Duration::ZERO
-        };
-        flight + self.rerequest
+        w.flight_wall_time(self.time_scale) + self.rerequest
     }
 
     /// Sends `look`'s waypoint the first time, and again once its [`Requests::patience`]

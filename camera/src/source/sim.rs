@@ -69,13 +69,10 @@ impl SimSource {
 
     /// Waits the flight's real time; false when `watch` said to stop meanwhile.
     fn fly(&self, w: &Waypoint, watch: &mut FlightWatch<'_>) -> bool {
-        if self.time_scale <= 0.0 {
+        let wait = w.flight_wall_time(self.time_scale);
+        if wait.is_zero() {
             return true;
         }
-        let secs = w.flight_s() / self.time_scale;
-        let Ok(wait) = Duration::try_from_secs_f64(secs) else {
-            return true;
-        };
         let until = Instant::now() + wait;
         loop {
             if !watch.keep_flying() {
