@@ -14,6 +14,26 @@ fn expected_code(reference: &Reference) -> i32 {
     if reference.found { 0 } else { 1 }
 }
 
+/// A telemetry section listening on loopback `port`.
+fn telemetry_on(port: u16) -> Telemetry {
+    Telemetry {
+        prefix: None,
+        listen: vec![format!("tcp/127.0.0.1:{port}")],
+        map_rate_hz: None,
+        tls: None,
+    }
+}
+
+/// Launches `m`, asserts that it is refused (exit 2) before any stage starts, and returns
+/// its log for the test's own assertions on the reason.
+fn refused_before_any_stage_starts(m: &TestMission) -> String {
+    let code = launch(m).wait(Duration::from_secs(30), m);
+    let l = log(m);
+    assert_eq!(code, REFUSED, "{l}");
+    assert!(!l.contains("started"), "a stage was started: {l}");
+    l
+}
+
 #[test]
 fn two_launches_of_one_vehicle_started_together_fly_it_once() {
     let _serial = serial();
@@ -98,12 +118,7 @@ fn a_telemetry_stage_out_of_restarts_is_left_down_and_the_search_goes_on() {
     let _serial = serial();
     let port = testkit::free_port();
     let m = write_mission_with("telemdown", 42, |m| {
-        m.telemetry = Some(Telemetry {
-            prefix: None,
-            listen: vec![format!("tcp/127.0.0.1:{port}")],
-            map_rate_hz: None,
-            tls: None,
-        });
+        m.telemetry = Some(telemetry_on(port));
         // A telemetry that fails at once, every time.
         m.set_stage(Stage {
             backoff_ms: Some(10),
@@ -131,11 +146,8 @@ fn an_empty_frames_folder_is_refused_before_any_stage_starts() {
         std::fs::create_dir_all(&empty).expect("empty folder");
         m.camera.target_frames = Some(empty);
     });
-    let code = launch(&m).wait(Duration::from_secs(30), &m);
-    let l = log(&m);
-    assert_eq!(code, REFUSED, "{l}");
+    let l = refused_before_any_stage_starts(&m);
     assert!(l.contains("holds no image files"), "{l}");
-    assert!(!l.contains("started"), "a stage was started: {l}");
 }
 
 #[test]
@@ -148,11 +160,8 @@ fn a_journal_of_another_mission_is_refused_before_any_stage_starts() {
         "{\"journal\":1,\"mission\":\"another\"}\n",
     )
     .expect("foreign journal");
-    let code = launch(&m).wait(Duration::from_secs(30), &m);
-    let l = log(&m);
-    assert_eq!(code, REFUSED, "{l}");
+    let l = refused_before_any_stage_starts(&m);
     assert!(l.contains("belongs to mission \"another\""), "{l}");
-    assert!(!l.contains("started"), "a stage was started: {l}");
 }
 
 #[test]
@@ -161,22 +170,14 @@ fn a_listen_port_in_use_is_refused_before_any_stage_starts() {
     let holder = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
     let port = holder.local_addr().expect("address").port();
     let m = write_mission_with("portinuse", 45, |m| {
-        m.telemetry = Some(Telemetry {
-            prefix: None,
-            listen: vec![format!("tcp/127.0.0.1:{port}")],
-            map_rate_hz: None,
-            tls: None,
-        });
+        m.telemetry = Some(telemetry_on(port));
         m.set_stage(Stage::new("telemetry", bin_dir().join("telemetry-stage")));
     });
-    let code = launch(&m).wait(Duration::from_secs(30), &m);
-    let l = log(&m);
-    assert_eq!(code, REFUSED, "{l}");
+    let l = refused_before_any_stage_starts(&m);
     assert!(
         l.contains(&format!("telemetry cannot listen on tcp/127.0.0.1:{port}")),
         "{l}"
     );
-    assert!(!l.contains("started"), "a stage was started: {l}");
     drop(holder);
 }
 
@@ -210,14 +211,11 @@ fn a_grid_too_large_is_refused_with_its_memory_before_anything_is_allocated() {
         .replace("height_m = 250.0", "height_m = 1e9");
     assert_ne!(huge, text, "the area's size is in the file");
     std::fs::write(&m.path, huge).expect("write");
-    let code = launch(&m).wait(Duration::from_secs(30), &m);
-    let l = log(&m);
-    assert_eq!(code, REFUSED, "{l}");
+    let l = refused_before_any_stage_starts(&m);
     assert!(
         l.contains("`area` the area cuts into") && l.contains("GiB"),
         "{l}"
     );
-    assert!(!l.contains("started"), "a stage was started: {l}");
 }
 
 #[test]
