@@ -17,7 +17,8 @@ pub mod wire;
 
 pub use command::{CommandArea, CommandError, GroundCommand, PlannerCommand, PriorUpdate, Verdict};
 pub use wire::{
-    AlertEvent, Command, CommandReply, Detection, HEARTBEAT_PERIOD_MS, Heartbeat, MapChange,
+    AUTOPILOT_ARMED, AUTOPILOT_HOLDING, AUTOPILOT_LINK_UP, AUTOPILOT_RETURNING, AlertEvent,
+    AutopilotState, Command, CommandReply, Detection, HEARTBEAT_PERIOD_MS, Heartbeat, MapChange,
     MissionState, MissionStatus, SnapshotHeader, Waypoint,
 };
 

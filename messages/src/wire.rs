@@ -475,6 +475,71 @@ pub struct Heartbeat {
 /// How often a stage's loop sends its [`Heartbeat`], milliseconds.
 pub const HEARTBEAT_PERIOD_MS: u64 = 250;
 
+/// Bit of [`AutopilotState::flags`]: the autopilot's heartbeat came within the link timeout.
+pub const AUTOPILOT_LINK_UP: u32 = 1;
+/// Bit of [`AutopilotState::flags`]: the autopilot reports itself armed.
+pub const AUTOPILOT_ARMED: u32 = 1 << 1;
+/// Bit of [`AutopilotState::flags`]: the stage has the vehicle hold (planner quiet, link
+/// regained, mission over or aborted) and sends no waypoint until the planner's next one.
+pub const AUTOPILOT_HOLDING: u32 = 1 << 2;
+/// Bit of [`AutopilotState::flags`]: the vehicle is returning to its launch point.
+pub const AUTOPILOT_RETURNING: u32 = 1 << 3;
+
+/// The vehicle as its autopilot reports it (autopilot stage → camera, telemetry, launch),
+/// sent for every position the autopilot streams and whenever the stage's view changes.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+pub struct AutopilotState {
+    /// When the stage received the position, on the companion's wall clock (ns since the Unix
+    /// epoch): a frame's capture time is matched against it.
+    pub companion_time_ns: u64,
+    /// The autopilot's own time of the position (`time_boot_ms`), milliseconds.
+    pub autopilot_time_ms: u64,
+    /// The planner's waypoint (its sequence) the vehicle last reached, 0 before the first.
+    pub reached_sequence: u64,
+    /// The planner's waypoint the autopilot accepted and is flying to, 0 when none.
+    pub flying_sequence: u64,
+    /// The last waypoint the stage refused to send (outside the area or the geofence), 0 when
+    /// none.
+    pub refused_sequence: u64,
+    /// WGS84 latitude, degrees.
+    pub latitude_deg: f64,
+    /// WGS84 longitude, degrees.
+    pub longitude_deg: f64,
+    /// Height above the launch point, metres.
+    pub altitude_m: f64,
+    /// East of the search area's origin, metres.
+    pub x_m: f64,
+    /// North of the search area's origin, metres.
+    pub y_m: f64,
+    /// Roll, radians.
+    pub roll_rad: f64,
+    /// Pitch, radians.
+    pub pitch_rad: f64,
+    /// Heading, radians clockwise from north.
+    pub yaw_rad: f64,
+    /// Battery left, 0..1; NaN while the autopilot has not said.
+    pub battery_fraction: f32,
+    /// [`WIRE_VERSION`] of the sender.
+    pub version: u32,
+    /// Bit set of `AUTOPILOT_*` flags.
+    pub flags: u32,
+    /// The autopilot's flight mode as its heartbeat carries it (`custom_mode`).
+    pub custom_mode: u32,
+}
+
+impl AutopilotState {
+    /// True when the autopilot's heartbeat is fresh.
+    pub fn link_up(&self) -> bool {
+        self.flags & AUTOPILOT_LINK_UP != 0
+    }
+
+    /// True when the stage has the vehicle hold.
+    pub fn holding(&self) -> bool {
+        self.flags & AUTOPILOT_HOLDING != 0
+    }
+}
+
 fn padded<const N: usize>(text: &str) -> [u8; N] {
     let mut out = [0; N];
     let mut end = text.len().min(N);
@@ -504,6 +569,7 @@ mod tests {
         );
         assert_eq!(size_of::<MapChange>(), 5 * 8 + 2 * 4);
         assert_eq!(size_of::<Heartbeat>(), 8 + 2 * 4);
+        assert_eq!(size_of::<AutopilotState>(), 5 * 8 + 8 * 8 + 4 * 4);
         assert_eq!(size_of::<MissionStatus>(), 4 * 8 + 6 * 4);
         assert_eq!(align_of::<Detection>(), 8);
         assert_eq!(size_of::<Command>(), 7 * 8 + 4 * 4);

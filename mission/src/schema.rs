@@ -127,6 +127,8 @@ pub enum CameraSource {
     Sim,
     /// A folder of images replayed in order.
     Folder,
+    /// A live camera through a GStreamer pipeline (`camera.pipeline`).
+    Gstreamer,
 }
 
 /// The pixel format the camera sends, as the mission file names it.
@@ -153,7 +155,7 @@ impl CameraFormat {
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CameraConfig {
-    /// `sim` or `folder`.
+    /// `sim`, `folder` or `gstreamer`.
     pub source: CameraSource,
     /// (sim) Frames that show the target, shown over the target's cell.
     #[serde(default)]
@@ -164,6 +166,11 @@ pub struct CameraConfig {
     /// (folder) The images to replay.
     #[serde(default)]
     pub folder: Option<PathBuf>,
+    /// (gstreamer) The pipeline up to the camera's raw video, in `gst-launch-1.0` syntax
+    /// (`v4l2src device=/dev/video0`, `videotestsrc`, `filesrc location=… ! decodebin`); the
+    /// camera converts and scales it to the output size and format itself.
+    #[serde(default)]
+    pub pipeline: Option<String>,
     /// Output width in pixels (at most 3840).
     pub width: u32,
     /// Output height in pixels (at most 2160).
@@ -339,6 +346,146 @@ fn default_ground() -> GroundCheck {
     GroundCheck::Simulated
 }
 
+/// What the autopilot stage has the vehicle do when the search ends (target found and
+/// confirmed, or the time or energy spent) or the ground aborts it.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum EndAction {
+    /// Hold position (the autopilot's own hold or loiter mode); the pilot takes it from there.
+    #[default]
+    Hold,
+    /// Return to the launch point (the autopilot's own RTL).
+    ReturnHome,
+}
+
+/// The autopilot stage: the companion computer's MAVLink 2 link to the flight controller.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AutopilotConfig {
+    /// Where the autopilot is, in the `mavlink` crate's address forms: `udpin:HOST:PORT`
+    /// (listen, as for PX4 SITL's `udpin:0.0.0.0:14540`), `udpout:HOST:PORT`, `tcpout:HOST:PORT`,
+    /// `tcpin:HOST:PORT` or `serial:DEVICE:BAUD` (`serial:/dev/ttyAMA0:921600`).
+    pub url: String,
+    /// The autopilot's MAVLink system id.
+    #[serde(default = "default_target_system")]
+    pub target_system: u8,
+    /// The autopilot's MAVLink component id (1: the autopilot).
+    #[serde(default = "default_target_component")]
+    pub target_component: u8,
+    /// This stage's own component id (191: MAV_COMP_ID_ONBOARD_COMPUTER).
+    #[serde(default = "default_own_component")]
+    pub own_component: u8,
+    /// A waypoint counts as reached within this horizontal distance, metres.
+    #[serde(default = "default_acceptance_radius")]
+    pub acceptance_radius_m: f64,
+    /// How long to wait for each answer of the mission protocol or a command, milliseconds.
+    #[serde(default = "default_ack_timeout")]
+    pub ack_timeout_ms: u64,
+    /// How many times an unanswered request is sent again before it is reported as failed.
+    #[serde(default = "default_retries")]
+    pub retries: u32,
+    /// Without an autopilot heartbeat for this long the link counts as lost, milliseconds.
+    #[serde(default = "default_link_timeout")]
+    pub link_timeout_ms: u64,
+    /// Without a sign of the planner (a waypoint or its status) for this long, the stage hands
+    /// control back and the vehicle holds, milliseconds.
+    #[serde(default = "default_planner_timeout")]
+    pub planner_timeout_ms: u64,
+    /// A polygon of (latitude, longitude) in degrees that every waypoint must lie inside,
+    /// beside the search area; empty: the search area alone.
+    #[serde(default)]
+    pub geofence: Vec<[f64; 2]>,
+    /// What the vehicle does when the search ends.
+    #[serde(default)]
+    pub on_end: EndAction,
+}
+
+fn default_target_system() -> u8 {
+    1
+}
+fn default_target_component() -> u8 {
+    1
+}
+fn default_own_component() -> u8 {
+    191
+}
+fn default_acceptance_radius() -> f64 {
+    2.0
+}
+fn default_ack_timeout() -> u64 {
+    1000
+}
+fn default_retries() -> u32 {
+    3
+}
+fn default_link_timeout() -> u64 {
+    3000
+}
+fn default_planner_timeout() -> u64 {
+    20_000
+}
+
+/// The address forms [`AutopilotConfig::url`] accepts.
+pub const AUTOPILOT_URL_FORMS: [&str; 5] = ["udpin:", "udpout:", "tcpin:", "tcpout:", "serial:"];
+
+impl AutopilotConfig {
+    fn check(&self) -> Result<(), Bad> {
+        let Some(form) = AUTOPILOT_URL_FORMS
+            .iter()
+            .find(|f| self.url.starts_with(*f))
+        else {
+            return Err(Bad::new(
+                "autopilot.url",
+                format!(
+                    "{:?} is not a MAVLink address: use one of {AUTOPILOT_URL_FORMS:?} \
+                     (e.g. \"udpin:0.0.0.0:14540\" or \"serial:/dev/ttyAMA0:921600\")",
+                    self.url
+                ),
+            ));
+        };
+        let rest = &self.url[form.len()..];
+        let port_ok = rest.rsplit_once(':').is_some_and(|(host, port)| {
+            !host.is_empty() && port.parse::<u32>().is_ok_and(|p| p > 0)
+        });
+        if !port_ok {
+            let what = if *form == "serial:" {
+                "DEVICE:BAUD"
+            } else {
+                "HOST:PORT"
+            };
+            return Err(Bad::new(
+                "autopilot.url",
+                format!("{:?} must read {form}{what}", self.url),
+            ));
+        }
+        positive("autopilot.acceptance_radius_m", self.acceptance_radius_m)?;
+        for (key, v) in [
+            ("autopilot.ack_timeout_ms", self.ack_timeout_ms),
+            ("autopilot.link_timeout_ms", self.link_timeout_ms),
+            ("autopilot.planner_timeout_ms", self.planner_timeout_ms),
+        ] {
+            if v == 0 {
+                return Err(Bad::new(key, "must be a positive number of milliseconds"));
+            }
+        }
+        if !self.geofence.is_empty() && self.geofence.len() < 3 {
+            return Err(Bad::new(
+                "autopilot.geofence",
+                format!("needs at least 3 corners, got {}", self.geofence.len()),
+            ));
+        }
+        for (i, [lat, lon]) in self.geofence.iter().enumerate() {
+            if !((-90.0..=90.0).contains(lat) && (-180.0..=180.0).contains(lon)) {
+                return Err(Bad::new(
+                    &format!("autopilot.geofence[{i}]"),
+                    format!("({lat}, {lon}) is not a latitude and longitude in degrees"),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// When launch restarts a stage.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -378,7 +525,8 @@ pub struct StageConfig {
     pub restart: RestartPolicy,
     /// Whether the search needs it: a required stage that cannot be kept running ends the
     /// mission; one that is not (telemetry, by default) is reported and left down while the
-    /// search goes on. Camera, detector and planner are always required.
+    /// search goes on. Camera, detector, planner and autopilot are required unless it says
+    /// otherwise, and the first three always.
     #[serde(default)]
     pub required: Option<bool>,
     /// Restarts allowed within any [`StageConfig::restart_window_s`] (systemd's
@@ -418,7 +566,7 @@ impl StageConfig {
     /// Whether stage `name` is required (see [`StageConfig::required`]).
     pub fn is_required(&self, name: &str) -> bool {
         self.required
-            .unwrap_or_else(|| !OPTIONAL_STAGES.contains(&name))
+            .unwrap_or_else(|| !BEST_EFFORT_STAGES.contains(&name))
     }
 }
 
@@ -488,7 +636,9 @@ fn lexically_normal(path: &Path) -> PathBuf {
 /// The stages every mission file names.
 pub const STAGES: [&str; 3] = ["camera", "detector", "planner"];
 /// The stages a mission file may add.
-pub const OPTIONAL_STAGES: [&str; 1] = ["telemetry"];
+pub const OPTIONAL_STAGES: [&str; 2] = ["telemetry", "autopilot"];
+/// The stages the search can go on without, unless the mission file says otherwise.
+pub const BEST_EFFORT_STAGES: [&str; 1] = ["telemetry"];
 
 /// How much the stages log; `RUST_LOG`, when set where `launch` runs, overrides it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
@@ -541,6 +691,10 @@ pub struct MissionFile {
     /// The bridge to the ground; required when `[stages.telemetry]` is given.
     #[serde(default)]
     pub telemetry: Option<TelemetryConfig>,
+    /// The link to a real autopilot; required when `[stages.autopilot]` is given. Without it
+    /// the camera flies its own simulated vehicle.
+    #[serde(default)]
+    pub autopilot: Option<AutopilotConfig>,
     /// Outputs.
     pub output: OutputConfig,
     /// How launch runs each stage, by name.
@@ -640,6 +794,7 @@ impl MissionFile {
         self.planner.check().map_err(at)?;
         self.check_stages_present().map_err(at)?;
         self.check_ground(path)?;
+        self.check_autopilot().map_err(at)?;
         self.check_stage_entries().map_err(at)
     }
 
@@ -678,6 +833,32 @@ impl MissionFile {
             )
             .at(path)),
             (_, false) => Ok(()),
+        }
+    }
+
+    /// The autopilot section, the stage that speaks it, and the geographic origin its
+    /// positions need.
+    fn check_autopilot(&self) -> Result<(), Bad> {
+        match (&self.autopilot, self.stages.contains_key("autopilot")) {
+            (Some(a), true) => {
+                a.check()?;
+                if self.area.origin_lat_deg.is_none() {
+                    return Err(Bad::new(
+                        "area.origin_lat_deg",
+                        "is required with an autopilot: its positions are latitude and longitude",
+                    ));
+                }
+                Ok(())
+            }
+            (None, true) => Err(Bad::new(
+                "autopilot",
+                "is missing: `[stages.autopilot]` needs an `[autopilot]` section",
+            )),
+            (Some(_), false) => Err(Bad::new(
+                "stages.autopilot",
+                "is missing: the `[autopilot]` section needs a stage to speak to it",
+            )),
+            (None, false) => Ok(()),
         }
     }
 
@@ -916,6 +1097,14 @@ impl CameraConfig {
                 folder("camera.empty_frames", &self.empty_frames)
             }
             CameraSource::Folder => folder("camera.folder", &self.folder),
+            CameraSource::Gstreamer => match &self.pipeline {
+                Some(p) if !p.trim().is_empty() => Ok(()),
+                Some(_) => Err(Bad::new("camera.pipeline", "is empty")),
+                None => Err(Bad::new(
+                    "camera.pipeline",
+                    "is required for the gstreamer camera source",
+                )),
+            },
         }
     }
 }

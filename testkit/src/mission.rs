@@ -31,6 +31,8 @@ pub struct Mission {
     pub output_dir: PathBuf,
     /// `[telemetry]`, when given.
     pub telemetry: Option<Telemetry>,
+    /// `[autopilot]`, when given.
+    pub autopilot: Option<Autopilot>,
     /// `[stages.<name>]`, in this order.
     pub stages: Vec<Stage>,
 }
@@ -97,8 +99,10 @@ pub struct World {
 /// The `[camera]` table.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Camera {
-    /// `source` (`"sim"`, `"folder"`).
+    /// `source` (`"sim"`, `"folder"`, `"gstreamer"`).
     pub source: String,
+    /// `pipeline`, when given.
+    pub pipeline: Option<String>,
     /// `target_frames`, when given.
     pub target_frames: Option<PathBuf>,
     /// `empty_frames`, when given.
@@ -162,6 +166,40 @@ pub struct Telemetry {
     pub tls: Option<Tls>,
 }
 
+/// The `[autopilot]` table.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Autopilot {
+    /// `url`.
+    pub url: String,
+    /// `acceptance_radius_m`, when given.
+    pub acceptance_radius_m: Option<f64>,
+    /// `ack_timeout_ms`, when given.
+    pub ack_timeout_ms: Option<u64>,
+    /// `link_timeout_ms`, when given.
+    pub link_timeout_ms: Option<u64>,
+    /// `planner_timeout_ms`, when given.
+    pub planner_timeout_ms: Option<u64>,
+    /// `geofence`, when not empty: (latitude, longitude) corners.
+    pub geofence: Vec<(f64, f64)>,
+    /// `on_end` (`"hold"`, `"return-home"`), when given.
+    pub on_end: Option<String>,
+}
+
+impl Autopilot {
+    /// An autopilot at `url` with every other key left to its default.
+    pub fn at(url: &str) -> Autopilot {
+        Autopilot {
+            url: url.to_owned(),
+            acceptance_radius_m: None,
+            ack_timeout_ms: None,
+            link_timeout_ms: None,
+            planner_timeout_ms: None,
+            geofence: Vec::new(),
+            on_end: None,
+        }
+    }
+}
+
 /// The `tls` inline table of `[telemetry]`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Tls {
@@ -215,6 +253,7 @@ impl Mission {
             planner: Planner::gain_rate(),
             output_dir: "out".into(),
             telemetry: None,
+            autopilot: None,
             stages: Stage::vehicle(None, None),
         }
     }
@@ -283,6 +322,9 @@ impl Mission {
         let c = &self.camera;
         t.push_str("[camera]\n");
         line(&mut t, "source", &string(&c.source));
+        if let Some(p) = &c.pipeline {
+            line(&mut t, "pipeline", &string(p));
+        }
         for (key, path) in [
             ("target_frames", &c.target_frames),
             ("empty_frames", &c.empty_frames),
@@ -345,6 +387,9 @@ impl Mission {
                 line(&mut t, "tls", &value);
             }
         }
+        if let Some(a) = &self.autopilot {
+            render_autopilot(&mut t, a);
+        }
         for s in &self.stages {
             let _ = writeln!(t, "[stages.{}]", s.name);
             line(&mut t, "command", &path_string(&s.command));
@@ -371,6 +416,34 @@ impl Mission {
     /// Writes [`Mission::render`] to `path`.
     pub fn write(&self, path: &Path) -> std::io::Result<()> {
         std::fs::write(path, self.render())
+    }
+}
+
+fn render_autopilot(t: &mut String, a: &Autopilot) {
+    t.push_str("[autopilot]\n");
+    line(t, "url", &string(&a.url));
+    if let Some(r) = a.acceptance_radius_m {
+        line(t, "acceptance_radius_m", &float(r));
+    }
+    for (key, ms) in [
+        ("ack_timeout_ms", a.ack_timeout_ms),
+        ("link_timeout_ms", a.link_timeout_ms),
+        ("planner_timeout_ms", a.planner_timeout_ms),
+    ] {
+        if let Some(ms) = ms {
+            line(t, key, &ms.to_string());
+        }
+    }
+    if !a.geofence.is_empty() {
+        let corners: Vec<String> = a
+            .geofence
+            .iter()
+            .map(|(lat, lon)| format!("[{}, {}]", float(*lat), float(*lon)))
+            .collect();
+        line(t, "geofence", &format!("[{}]", corners.join(", ")));
+    }
+    if let Some(e) = &a.on_end {
+        line(t, "on_end", &string(e));
     }
 }
 
@@ -409,6 +482,7 @@ impl Camera {
     pub fn sim(target_frames: impl Into<PathBuf>, empty_frames: impl Into<PathBuf>) -> Camera {
         Camera {
             source: "sim".into(),
+            pipeline: None,
             target_frames: Some(target_frames.into()),
             empty_frames: Some(empty_frames.into()),
             folder: None,
@@ -417,6 +491,17 @@ impl Camera {
             format: "gray8".into(),
             camera_id: None,
             time_scale: None,
+        }
+    }
+
+    /// The live camera through GStreamer `pipeline`, 640 × 512 gray.
+    pub fn gstreamer(pipeline: &str) -> Camera {
+        Camera {
+            source: "gstreamer".into(),
+            pipeline: Some(pipeline.to_owned()),
+            target_frames: None,
+            empty_frames: None,
+            ..Camera::sim("", "")
         }
     }
 }

@@ -21,8 +21,8 @@ pub use logging::init_logging;
 pub use stage_loop::{Ended, Flow, HeartbeatSender, StageLoop, run_loop};
 
 use messages::{
-    AlertEvent, Command, CommandReply, Detection, FrameHeader, Heartbeat, MapChange, MissionStatus,
-    SnapshotHeader, VehicleIdError, Waypoint, validate_vehicle_id,
+    AlertEvent, AutopilotState, Command, CommandReply, Detection, FrameHeader, Heartbeat,
+    MapChange, MissionStatus, SnapshotHeader, VehicleIdError, Waypoint, validate_vehicle_id,
 };
 use std::fmt::Debug;
 use std::time::Duration;
@@ -148,6 +148,9 @@ impl Message for MapChange {
 impl Message for MissionStatus {
     const TOPIC: &'static str = "status";
     const EVENT: &'static str = PLANNER_OUTPUT_EVENT;
+}
+impl Message for AutopilotState {
+    const TOPIC: &'static str = "autopilot";
 }
 impl Message for Heartbeat {
     const TOPIC: &'static str = "heartbeat";
