@@ -2,10 +2,11 @@
 
 use crate::CameraError;
 use crate::source::{
-    FlightWatch, FolderSource, FrameSet, FrameSource, OutputSpec, SimSource, check_waypoint,
+    FlightWatch, FolderSource, FrameSet, FrameSource, GstSource, OutputSpec, SimSource,
+    check_waypoint,
 };
 use messages::{CellId, FrameHeader, WIRE_VERSION, Waypoint};
-use mission::{CameraSource, MissionFile};
+use mission::{CameraConfig, CameraSource, MissionFile};
 use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
@@ -34,8 +35,17 @@ impl std::fmt::Debug for Camera {
     }
 }
 
-/// Checks, without decoding anything, that every image folder the mission's camera source
-/// shows holds image files; returns how many there are in all.
+/// Checks, before any stage starts, that the mission's camera source can give frames.
+///
+/// - `sim` and `folder`: without decoding anything, that every image folder the source shows
+///   holds image files; returns how many there are in all.
+/// - `gstreamer`: starts the pipeline, takes two frames through [`GstSource`]'s capture (each
+///   the first captured after its call, within
+///   [`crate::source::gstreamer::FRAME_TIMEOUT`]) and stops it; returns 2, the
+///   frames pulled. Two, not one: a stream that gives one frame and ends (a still image without
+///   `imagefreeze`) would pass with one and fail at the first waypoint. Any failure is a
+///   [`CameraError::Config`] naming the pipeline, so that a pipeline that cannot start is
+///   refused before the mission starts. The device is released again when it returns.
 pub fn check_frames(m: &MissionFile) -> Result<usize, CameraError> {
     let c = &m.camera;
     let folders: Vec<(&str, &Option<std::path::PathBuf>)> = match c.source {
@@ -44,6 +54,7 @@ pub fn check_frames(m: &MissionFile) -> Result<usize, CameraError> {
             ("empty_frames", &c.empty_frames),
         ],
         CameraSource::Folder => vec![("folder", &c.folder)],
+        CameraSource::Gstreamer => return check_pipeline(c),
     };
     let mut images = 0;
     for (key, dir) in folders {
@@ -55,10 +66,58 @@ pub fn check_frames(m: &MissionFile) -> Result<usize, CameraError> {
     Ok(images)
 }
 
+/// Frames [`check_frames`] pulls from a GStreamer pipeline.
+const CHECK_FRAMES: usize = 2;
+
+/// [`check_frames`] for the `gstreamer` source.
+fn check_pipeline(c: &CameraConfig) -> Result<usize, CameraError> {
+    let mut source = GstSource::new(pipeline_text(c)?, OutputSpec::from_config(c)?)?;
+    let mut out = vec![0u8; source.spec().frame_bytes()];
+    let stop = AtomicBool::new(false);
+    let mut watch = FlightWatch {
+        stop: &stop,
+        alive: &mut || {},
+    };
+    // A check waypoint: only its sequence shows, in a timeout's message.
+    let w = Waypoint {
+        version: WIRE_VERSION,
+        speed_mps: 1.0,
+        ..Waypoint::default()
+    };
+    for _ in 0..CHECK_FRAMES {
+        source
+            .capture(&w, &mut out, &mut watch)
+            .map_err(|e| match e {
+                CameraError::Stream { pipeline, message } => CameraError::Config(format!(
+                    "GStreamer pipeline `{pipeline}` started but cannot give frames: {message}"
+                )),
+                e => e,
+            })?;
+    }
+    Ok(CHECK_FRAMES)
+}
+
+/// The mission's `camera.pipeline`.
+fn pipeline_text(c: &CameraConfig) -> Result<&str, CameraError> {
+    c.pipeline
+        .as_deref()
+        .filter(|p| !p.trim().is_empty())
+        .ok_or_else(|| {
+            CameraError::Config(
+                "camera.pipeline is not given (camera.source = \"gstreamer\")".into(),
+            )
+        })
+}
+
 impl Camera {
     /// The camera the mission file describes: the `sim` source (target frames over the
     /// target's cell of the mission's grid) or the `folder` source, with images decoded and
-    /// converted to the output size and format now.
+    /// converted to the output size and format now, or the `gstreamer` source (the mission's
+    /// `camera.pipeline`, started now: see [`GstSource::new`]).
+    ///
+    /// With an `[autopilot]` section a real autopilot flies the vehicle, so the `sim` source
+    /// does not sleep the flight itself (its time scale is taken as 0, whatever
+    /// `camera.time_scale` says): the camera stage waits for the autopilot's arrival elsewhere.
     pub fn from_mission(m: &MissionFile) -> Result<Camera, CameraError> {
         let c = &m.camera;
         let spec = OutputSpec::from_config(c)?;
@@ -82,10 +141,16 @@ impl Camera {
                     target,
                     grid.len(),
                     m.world.seed,
-                    c.time_scale,
+                    // A real autopilot flies; the camera does not pretend to.
+                    if m.autopilot.is_some() {
+                        0.0
+                    } else {
+                        c.time_scale
+                    },
                 )?)
             }
             CameraSource::Folder => Box::new(FolderSource::new(folder("folder", &c.folder)?)),
+            CameraSource::Gstreamer => Box::new(GstSource::new(pipeline_text(c)?, spec)?),
         };
         Ok(Camera::new(source, c.camera_id))
     }
@@ -141,6 +206,10 @@ impl Camera {
 
     /// [`Camera::capture`], calling `alive` while the flight is waited for (the stage's
     /// heartbeat).
+    ///
+    /// The header's `timestamp_ns` is the frame's capture time on the wall clock when the
+    /// source knows it ([`crate::source::Shot::captured_unix_ns`]: a live GStreamer camera),
+    /// else the time the source returned.
     pub fn capture_with(
         &mut self,
         waypoint: &Waypoint,
@@ -160,9 +229,12 @@ impl Camera {
             alive,
         };
         let shot = self.source.capture(waypoint, out, &mut watch)?;
-        let timestamp_ns = SystemTime::now()
-            .duration_since(UNIX_EPOCH)
-            .map_or(0, |d| d.as_nanos() as u64);
+        // A real camera's capture time (matched to the autopilot's poses by time); else now.
+        let timestamp_ns = shot.captured_unix_ns.unwrap_or_else(|| {
+            SystemTime::now()
+                .duration_since(UNIX_EPOCH)
+                .map_or(0, |d| d.as_nanos() as u64)
+        });
         let header = FrameHeader {
             sequence: self.next_sequence,
             timestamp_ns,

@@ -57,6 +57,16 @@ pub enum CameraError {
         /// Bytes of one frame.
         needed: usize,
     },
+    /// A running GStreamer pipeline failed mid-mission: it posted an error, its stream ended,
+    /// or no frame came in time ([`crate::source::gstreamer::FRAME_TIMEOUT`]). A pipeline
+    /// that cannot start is a [`CameraError::Config`] instead.
+    #[error("GStreamer pipeline `{pipeline}`: {message}")]
+    Stream {
+        /// The mission's pipeline text.
+        pipeline: String,
+        /// What went wrong, with GStreamer's message.
+        message: String,
+    },
     /// The stop flag was set while the simulated vehicle was flying.
     #[error("stopped while flying to waypoint {sequence}")]
     Stopped {

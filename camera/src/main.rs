@@ -28,7 +28,11 @@ fn main() -> anyhow::Result<()> {
     let camera = Camera::from_mission(&mission)
         .context("cannot set up the camera")
         .unwrap_or_else(|e| transport::exit_on_configuration_error(&e));
+    let flight = match mission.autopilot {
+        Some(_) => node::Flight::Autopilot,
+        None => node::Flight::Simulated,
+    };
     let stop = transport::stop_flag().context("cannot install the stop handler")?;
-    node::run(&mission.vehicle, camera, stop).context("camera stage failed")?;
+    node::run(&mission.vehicle, camera, flight, stop).context("camera stage failed")?;
     Ok(())
 }

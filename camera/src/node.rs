@@ -5,13 +5,20 @@
 //! into a shared-memory loan and publishes it.
 //! A waypoint received again with the same sequence (the planner re-requests after a lost
 //! frame or detection) is captured again and shows the same frame with a new frame sequence.
+//!
+//! With a real autopilot ([`Flight::Autopilot`]) the camera does not fly: it waits until the
+//! autopilot stage reports the waypoint reached ([`AutopilotState::reached_sequence`]), then
+//! captures, and the frame carries the pose the autopilot streamed at the frame's capture
+//! time (interpolated between the two states around it, [`PoseTrack`]) instead of the
+//! waypoint's.
 
+use crate::pose::PoseTrack;
 use crate::source::check_waypoint;
 use crate::{Camera, CameraError};
-use messages::{FrameHeader, Waypoint};
+use messages::{AutopilotState, FrameHeader, Waypoint};
 use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
-use std::time::Duration;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
 use transport::{
     Flow, FrameOutbox, HeartbeatSender, Inbox, Link, StageLoop, TransportError, run_loop,
 };
@@ -27,13 +34,31 @@ pub enum NodeError {
     Camera(#[from] CameraError),
 }
 
+/// Who flies the vehicle to each waypoint.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Flight {
+    /// The camera's source (the simulated vehicle, or none for a replayed folder).
+    Simulated,
+    /// A real autopilot, through the autopilot stage: the camera waits for its arrival.
+    Autopilot,
+}
+
+/// How often the camera looks at the autopilot's states while it waits for an arrival.
+const ARRIVAL_POLL: Duration = Duration::from_millis(5);
+/// How long after a capture the camera waits for the autopilot's next state, so that two
+/// states bracket the capture time (a 20 Hz stream sends one every 50 ms).
+const BRACKET_WAIT: Duration = Duration::from_millis(200);
+
 /// What a run did, returned when it stops.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct RunSummary {
     /// Frames published.
     pub frames: u64,
     /// Waypoints refused as bad.
     pub refused: u64,
+    /// (autopilot) For each frame, the time from its capture to the nearest autopilot state
+    /// its pose was taken from, seconds.
+    pub pose_gaps_s: Vec<f64>,
 }
 
 /// Runs the camera stage of vehicle `vehicle` until `stop` is set: opens the node `camera`,
@@ -42,11 +67,20 @@ pub struct RunSummary {
 pub fn run(
     vehicle: &str,
     mut camera: Camera,
+    flight: Flight,
     stop: Arc<AtomicBool>,
 ) -> Result<RunSummary, NodeError> {
     camera.set_stop_flag(stop.clone());
     let len = camera.frame_bytes();
     let link = Link::open(vehicle, "camera")?;
+    let arrivals = match flight {
+        Flight::Simulated => None,
+        Flight::Autopilot => Some(Arrivals {
+            states: link.inbox_unwoken::<AutopilotState>()?,
+            track: PoseTrack::new(),
+            reached: 0,
+        }),
+    };
     let mut stage = CameraStage {
         waypoints: link.inbox::<Waypoint>()?,
         frames: link.frame_outbox(len)?,
@@ -54,6 +88,8 @@ pub fn run(
         summary: RunSummary::default(),
         holding: false,
         heartbeat: HeartbeatSender::open(&link)?,
+        arrivals,
+        stop: stop.clone(),
     };
     let spec = stage.camera.spec();
     tracing::info!(
@@ -70,7 +106,93 @@ pub fn run(
         summary.frames,
         summary.refused
     );
+    if !summary.pose_gaps_s.is_empty() {
+        let mut gaps = summary.pose_gaps_s.clone();
+        gaps.sort_by(f64::total_cmp);
+        let at = |q: f64| gaps[((gaps.len() - 1) as f64 * q).round() as usize] * 1e3;
+        tracing::info!(
+            "capture → autopilot pose match over {} frames: p50 {:.1} ms, p99 {:.1} ms, max {:.1} ms",
+            gaps.len(),
+            at(0.5),
+            at(0.99),
+            at(1.0)
+        );
+    }
     Ok(summary)
+}
+
+/// The autopilot's states as the camera follows them.
+struct Arrivals {
+    states: Inbox<AutopilotState>,
+    track: PoseTrack,
+    /// The newest waypoint the autopilot reported reached.
+    reached: u64,
+}
+
+impl Arrivals {
+    fn take(&mut self) -> Result<(), TransportError> {
+        for s in self.states.drain()? {
+            self.reached = self.reached.max(s.reached_sequence);
+            self.track.push(s);
+        }
+        Ok(())
+    }
+
+    /// Waits until waypoint `w` is reached: true then, false when the stop flag is set or
+    /// the vehicle has already gone on past it (a stale waypoint: no photo).
+    fn wait_for(
+        &mut self,
+        w: &Waypoint,
+        stop: &AtomicBool,
+        heartbeat: &mut HeartbeatSender,
+    ) -> Result<bool, TransportError> {
+        let mut told = Instant::now();
+        loop {
+            self.take()?;
+            if self.reached == w.sequence {
+                return Ok(true);
+            }
+            if self.reached > w.sequence || stop.load(Ordering::SeqCst) {
+                return Ok(false);
+            }
+            if told.elapsed() > Duration::from_secs(30) {
+                tracing::info!(
+                    "waypoint {}: waiting for the autopilot's arrival",
+                    w.sequence
+                );
+                told = Instant::now();
+            }
+            heartbeat.beat();
+            std::thread::sleep(ARRIVAL_POLL);
+        }
+    }
+
+    /// Puts the pose at the frame's capture time into its header, after waiting briefly for
+    /// the state that follows the capture.
+    fn stamp(&mut self, h: &mut FrameHeader, gaps: &mut Vec<f64>) {
+        let until = Instant::now() + BRACKET_WAIT;
+        while !self.track.covers(h.timestamp_ns) && Instant::now() < until {
+            std::thread::sleep(ARRIVAL_POLL);
+            if let Err(e) = self.take() {
+                tracing::warn!("cannot read the autopilot's states: {e}");
+                break;
+            }
+        }
+        match self.track.at(h.timestamp_ns) {
+            Some(m) => {
+                h.latitude_deg = m.pose.latitude_deg;
+                h.longitude_deg = m.pose.longitude_deg;
+                h.altitude_m = m.pose.altitude_m;
+                h.x_m = m.pose.x_m;
+                h.y_m = m.pose.y_m;
+                gaps.push(m.gap_ns as f64 * 1e-9);
+            }
+            None => tracing::warn!(
+                "frame {}: no autopilot position yet; the frame keeps the waypoint's",
+                h.sequence
+            ),
+        }
+    }
 }
 
 /// The camera stage between turns: its ports, the camera and what it has done.
@@ -81,6 +203,9 @@ struct CameraStage {
     summary: RunSummary,
     holding: bool,
     heartbeat: HeartbeatSender,
+    /// With a real autopilot: its states.
+    arrivals: Option<Arrivals>,
+    stop: Arc<AtomicBool>,
 }
 
 impl StageLoop for CameraStage {
@@ -107,12 +232,22 @@ impl StageLoop for CameraStage {
             return Ok(Flow::Continue);
         }
         self.holding = false;
+        if let Some(arrivals) = &mut self.arrivals {
+            if !arrivals.wait_for(&w, &self.stop, &mut self.heartbeat)? {
+                return Ok(Flow::Continue);
+            }
+        }
         let camera = &mut self.camera;
         let heartbeat = &mut self.heartbeat;
+        let arrivals = &mut self.arrivals;
+        let gaps = &mut self.summary.pose_gaps_s;
         let mut sent: Option<FrameHeader> = None;
         let result = self.frames.send_with(camera.frame_bytes(), |out| {
             // A long leg beats while it is flown, so launch does not take it for a hang.
-            let h = camera.capture_with(&w, out, &mut || heartbeat.beat())?;
+            let mut h = camera.capture_with(&w, out, &mut || heartbeat.beat())?;
+            if let Some(a) = arrivals {
+                a.stamp(&mut h, gaps);
+            }
             sent = Some(h);
             Ok::<_, CameraError>(h)
         })?;

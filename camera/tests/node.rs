@@ -62,7 +62,7 @@ fn a_waypoint_in_gives_a_matching_frame_out_and_the_stage_stops_cleanly() {
     let stop = Arc::new(AtomicBool::new(false));
     let stage = {
         let (vehicle, stop) = (vehicle.clone(), stop.clone());
-        std::thread::spawn(move || node::run(&vehicle, camera, stop))
+        std::thread::spawn(move || node::run(&vehicle, camera, node::Flight::Simulated, stop))
     };
     {
         let link = Link::open(&vehicle, "tester").expect("link");

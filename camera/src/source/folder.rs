@@ -41,6 +41,7 @@ impl FrameSource for FolderSource {
         Ok(Shot {
             mission_time_ns: arrival_time_ns(w),
             label: self.frames.name(index).to_owned(),
+            captured_unix_ns: None,
         })
     }
 }

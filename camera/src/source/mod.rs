@@ -5,13 +5,18 @@
 //!   over the target's cell and an empty-ground frame elsewhere, chosen reproducibly from
 //!   (seed, cell, visit).
 //! - [`FolderSource`]: replays a folder's images in name order, one per waypoint.
+//! - [`GstSource`]: a live camera (or any video) through a GStreamer pipeline, the mission's
+//!   `camera.pipeline` converted and scaled to the output; each capture takes the first frame
+//!   captured after the call and reports its capture time on the wall clock.
 
 mod folder;
 pub(crate) mod frames;
+pub mod gstreamer;
 mod sim;
 
 pub use folder::FolderSource;
 pub use frames::FrameSet;
+pub use gstreamer::GstSource;
 pub use sim::{SimSource, frame_choice};
 
 use crate::CameraError;
@@ -78,6 +83,10 @@ pub struct Shot {
     pub mission_time_ns: u64,
     /// Which image was shown, for logs (e.g. `target/0_100_30_0_08067.jpg`).
     pub label: String,
+    /// When a real camera took the frame, on the wall clock: nanoseconds since the Unix epoch
+    /// ([`GstSource`]); `None` for the simulated and replayed sources. [`crate::Camera`] puts it
+    /// in the frame header's `timestamp_ns`, which is matched to the autopilot's poses by time.
+    pub captured_unix_ns: Option<u64>,
 }
 
 /// A camera's source of frames.

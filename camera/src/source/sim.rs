@@ -125,6 +125,7 @@ impl FrameSource for SimSource {
         Ok(Shot {
             mission_time_ns: arrival_time_ns(w),
             label: format!("{kind}/{}", set.name(index)),
+            captured_unix_ns: None,
         })
     }
 }
