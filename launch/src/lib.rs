@@ -67,7 +67,7 @@ pub enum LaunchError {
     },
     /// The camera's image folders cannot be shown.
     #[error("the camera cannot start: {0}")]
-    Frames(#[from] camera::CameraError),
+    Frames(camera::CameraError),
     /// The vehicle or the output folder is locked by another launch, or cannot be locked.
     #[error(transparent)]
     Lock(#[from] lock::LockError),
@@ -93,6 +93,15 @@ pub enum LaunchError {
         endpoint: String,
         /// The bind error.
         source: std::io::Error,
+    },
+    /// The autopilot stage's MAVLink address cannot be used (a listen port in use, no such
+    /// serial device).
+    #[error("the autopilot link {url} cannot be opened: {reason}")]
+    AutopilotLink {
+        /// `autopilot.url`.
+        url: String,
+        /// Why.
+        reason: String,
     },
     /// Another launch flies this vehicle.
     #[error(
@@ -125,6 +134,14 @@ pub fn check_shared_memory(frame_bytes: usize, free: u64) -> Result<u64, LaunchE
         });
     }
     Ok(need)
+}
+
+/// Not `#[from]`: the camera's error is shown in this one's message already, and as a source
+/// it would be printed twice in the error's chain.
+impl From<camera::CameraError> for LaunchError {
+    fn from(e: camera::CameraError) -> Self {
+        LaunchError::Frames(e)
+    }
 }
 
 #[cfg(test)]

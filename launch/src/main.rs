@@ -50,7 +50,8 @@ fn fly() -> Result<i32> {
         .mission
         .unwrap_or_else(|| PathBuf::from(DEFAULT_MISSION));
     let prepared = prepare(&path).with_context(|| format!("mission {}", path.display()))?;
-    let simulated = prepared.mission.camera.source == mission::CameraSource::Sim;
+    let simulated = prepared.mission.camera.source == mission::CameraSource::Sim
+        && prepared.mission.autopilot.is_none();
     let started = std::time::Instant::now();
     let outcome = run(
         prepared,

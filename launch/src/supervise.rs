@@ -88,7 +88,8 @@ pub const MIN_OUTPUT_FREE_BYTES: u64 = 64 << 20;
 /// Checks everything that can be checked before a stage starts: the file, the set-up the
 /// planner will fly, shared memory, the stage programs, the camera's image folders, that no
 /// other launch flies this vehicle or writes this output folder (their locks are taken), the
-/// output folder's free space, the journal and the telemetry stage's listen ports. Also
+/// output folder's free space, the journal, the telemetry stage's listen ports and the
+/// autopilot's address. Also
 /// removes what dead nodes left in shared memory. An unfinished mission's journal is resumed;
 /// a finished mission is flown anew (its result kept as `result.prev.json`).
 pub fn prepare(path: &Path) -> Result<Prepared, LaunchError> {
@@ -108,6 +109,9 @@ pub fn prepare(path: &Path) -> Result<Prepared, LaunchError> {
         if let Some(t) = &mission.telemetry {
             check_listen_ports(&t.listen)?;
         }
+    }
+    if let Some(a) = &mission.autopilot {
+        check_autopilot_link(&a.url)?;
     }
     let holder = format!(
         "launch pid {}, mission {}",
@@ -209,6 +213,27 @@ pub fn check_listen_ports(listen: &[String]) -> Result<(), LaunchError> {
             endpoint: endpoint.clone(),
             source,
         })?;
+    }
+    Ok(())
+}
+
+/// Refuses an autopilot address that cannot be opened now: a `udpin:` or `tcpin:` port
+/// another program holds, a `serial:` device that does not exist. (An outgoing address is
+/// only known to work once the autopilot answers: the stage reports its link.)
+pub fn check_autopilot_link(url: &str) -> Result<(), LaunchError> {
+    let refuse = |reason: String| LaunchError::AutopilotLink {
+        url: url.to_owned(),
+        reason,
+    };
+    if let Some(addr) = url.strip_prefix("udpin:") {
+        std::net::UdpSocket::bind(addr).map_err(|e| refuse(e.to_string()))?;
+    } else if let Some(addr) = url.strip_prefix("tcpin:") {
+        std::net::TcpListener::bind(addr).map_err(|e| refuse(e.to_string()))?;
+    } else if let Some(rest) = url.strip_prefix("serial:") {
+        let device = rest.rsplit_once(':').map_or(rest, |(d, _)| d);
+        if !Path::new(device).exists() {
+            return Err(refuse(format!("{device} does not exist")));
+        }
     }
     Ok(())
 }
@@ -362,6 +387,7 @@ pub fn run(prepared: Prepared, options: &Options) -> Result<Outcome, LaunchError
         .filter_map(|(n, s)| s.child.map(|c| (n, c)))
         .collect();
     stop_all(&mut children, options.grace);
+    print_last_lines(&rx);
     // The watcher's node goes with it (it wakes at least every 200 ms to see `done`).
     let _ = watcher.join();
     clean_dead_nodes()?;
@@ -407,6 +433,20 @@ fn start_stages(ctx: &Supervision, path: &Path) -> Result<BTreeMap<String, Stage
         );
     }
     Ok(stages)
+}
+
+/// Prints what the stages said while they stopped (their run summaries), waiting until their
+/// output has been quiet for 100 ms, at most a second.
+fn print_last_lines(rx: &Receiver<Event>) {
+    let until = Instant::now() + Duration::from_secs(1);
+    while let Ok(event) = rx.recv_timeout(Duration::from_millis(100)) {
+        if let Event::Line(l) = event {
+            eprintln!("{l}");
+        }
+        if Instant::now() > until {
+            break;
+        }
+    }
 }
 
 /// Prints a log line above the progress bar, or plainly when there is no bar.
