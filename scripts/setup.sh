@@ -9,9 +9,13 @@ cache_dir="$repo_root/.cache"
 mkdir -p "$cache_dir"
 
 # --- Debian packages: fonts and fontconfig for the plots (plotters' ttf backend), Chromium for
-#     the ground station page's browser tests (ground/tests/browser.rs) ---
+#     the ground station page's browser tests (ground/tests/browser.rs), GStreamer for the
+#     camera's `gstreamer` source (headers to build gstreamer-rs; base and good plug-ins for
+#     videotestsrc, filesrc, decodebin, jpegdec and v4l2src; gst-launch for trying a pipeline) ---
 need_debs=()
-for pkg in pkg-config libfontconfig1-dev fonts-dejavu-core chromium; do
+for pkg in pkg-config libfontconfig1-dev fonts-dejavu-core chromium \
+  libgstreamer1.0-dev libgstreamer-plugins-base1.0-dev gstreamer1.0-plugins-base \
+  gstreamer1.0-plugins-good gstreamer1.0-tools; do
   dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || need_debs+=("$pkg")
 done
 if ((${#need_debs[@]})); then
@@ -31,3 +35,11 @@ if [[ ! -f "$ort_lib" ]]; then
   unzip -q -o "$ort_dir"/onnxruntime-"$ort_version"-*.whl 'onnxruntime/capi/libonnxruntime*' -d "$ort_dir"
 fi
 export ORT_DYLIB_PATH="$ort_lib"
+
+# --- MAVSDK's Python wheel: its server plug-ins play the autopilot in the autopilot stage's
+#     tests (tests/harness/mavlink_vehicle.py); nothing at run time needs it ---
+mavsdk_version="4.1.0"
+if ! python3 -c "import mavsdk, sys; sys.exit(mavsdk.__version__ != '$mavsdk_version')" 2>/dev/null; then
+  echo "setup: installing mavsdk $mavsdk_version from PyPI" >&2
+  python3 -m pip install --quiet --root-user-action=ignore "mavsdk==$mavsdk_version"
+fi
