@@ -198,7 +198,12 @@ fn distinct_in_order(v: &[(f64, f64)]) -> Vec<(f64, f64)> {
 fn a_mission_flown_by_the_autopilot_takes_the_simulated_cameras_course() {
     let _serial = serial();
     let port = testkit::free_port();
-    let m = write_mission_with("mav", 11, with_autopilot(port));
+    let m = write_mission_with("mav", 11, |m| {
+        with_autopilot(port)(m);
+        if let Some(a) = &mut m.autopilot {
+            a.on_end = Some("return-home".into());
+        }
+    });
     let reference = fly_in_process(&m.file, 2_000);
     let harness = Harness::start(&m, port);
     let code = launch(&m).wait(Duration::from_secs(240), &m);
@@ -406,6 +411,63 @@ fn follow_two_waypoints(m: &TestMission, harness: &Harness) -> AutopilotState {
     );
     assert_eq!(harness.count("upload"), 1);
     last
+}
+
+#[test]
+fn the_vehicle_holds_when_the_planner_goes_quiet_mid_leg() {
+    let _serial = serial();
+    let port = testkit::free_port();
+    let m = write_mission_with("mavquiet", 4, |m| {
+        with_autopilot(port)(m);
+        if let Some(a) = &mut m.autopilot {
+            a.planner_timeout_ms = Some(1500);
+        }
+    });
+    let harness = Harness::start(&m, port);
+    let stage = autopilot_stage(&m);
+    let link = transport::Link::open(&m.file.vehicle, "test").expect("node");
+    let waypoints = link.outbox::<Waypoint>().expect("waypoints");
+    // 250 m at 1 m/s: 250 s of the harness' clock, 5 s of real time. No planner node runs, and
+    // the waypoint is sent once: the planner is quiet from the start.
+    let slow = Waypoint {
+        sequence: 1,
+        x_m: 260.0,
+        y_m: 100.0,
+        from_x_m: 10.0,
+        from_y_m: 100.0,
+        altitude_m: m.file.area.altitude_m,
+        speed_mps: 1.0,
+        hover_s: 0.0,
+        version: WIRE_VERSION,
+        cell: 5,
+        ..Waypoint::default()
+    };
+    let uploaded = wait_for(Duration::from_secs(10), || {
+        if harness.count("upload") == 0 {
+            let _ = waypoints.send(slow);
+        }
+        harness.count("upload") > 0
+    });
+    assert!(uploaded, "the leg was never uploaded");
+    let held = wait_for(Duration::from_secs(4), || {
+        harness
+            .events()
+            .iter()
+            .any(|e| e["event"] == "mode" && e["mode"] == "hold")
+    });
+    let l = std::fs::read_to_string(m.dir.join("autopilot.log")).unwrap_or_default();
+    assert!(held, "the vehicle did not hold: {l}");
+    assert_eq!(
+        harness.count("reached"),
+        1,
+        "only the speed item: the leg was cut short"
+    );
+    assert!(l.contains("no planner for"), "{l}");
+    stop(stage);
+    drop(waypoints);
+    drop(link);
+    drop(harness);
+    assert_nothing_left(&m);
 }
 
 /// A test mission whose camera is GStreamer pipeline `pipeline`, ending after `time_limit_s`.
