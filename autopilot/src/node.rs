@@ -4,7 +4,8 @@
 //! Each new waypoint is checked by the [`Guard`], uploaded as a [`Leg`] (mission protocol,
 //! every item acknowledged) and started (the autopilot's mission mode, acknowledged); the
 //! autopilot's MISSION_ITEM_REACHED for the waypoint item, with the vehicle within twice the
-//! acceptance radius, is the arrival the camera waits for. A waypoint sent again by the
+//! acceptance radius (or its MISSION_CURRENT saying the mission is complete, should the REACHED
+//! be lost), is the arrival the camera waits for. A waypoint sent again by the
 //! planner (it re-requests when no detection comes) is not flown again unless its leg failed
 //! or was interrupted; then it is uploaded again. A waypoint that marks the mission over ends
 //! the flight: the mission's end action (hold), or the autopilot's return to launch when the
@@ -18,7 +19,7 @@ use crate::protocol::{
     mode_command,
 };
 use crate::vehicle::{Update, VehicleView};
-use mavlink::dialects::common::{MavAutopilot, MavMessage};
+use mavlink::dialects::common::{MavAutopilot, MavMessage, MissionState};
 use messages::{
     AUTOPILOT_ARMED, AUTOPILOT_HOLDING, AUTOPILOT_LINK_UP, AUTOPILOT_RETURNING, AutopilotState,
     WIRE_VERSION, Waypoint,
@@ -254,10 +255,18 @@ impl AutopilotStage {
                 LegStage::Uploading(upload) => reply = upload.on_message(&r.message, now),
                 LegStage::Starting(request) => request.on_message(&r.message, now),
                 LegStage::Flying => {
-                    if let MavMessage::MISSION_ITEM_REACHED(item) = &r.message {
-                        if item.seq == WAYPOINT_ITEM {
-                            self.arrived(now);
+                    // MISSION_ITEM_REACHED says it once; MISSION_CURRENT (PX4 streams it once a
+                    // second) says the mission is complete, so a lost REACHED costs a second.
+                    // Either counts only with the vehicle at the waypoint (`arrived`).
+                    let there = match &r.message {
+                        MavMessage::MISSION_ITEM_REACHED(item) => item.seq == WAYPOINT_ITEM,
+                        MavMessage::MISSION_CURRENT(c) => {
+                            c.mission_state == MissionState::MISSION_STATE_COMPLETE
                         }
+                        _ => false,
+                    };
+                    if there {
+                        self.arrived(now);
                     }
                 }
                 LegStage::ToUpload | LegStage::Reached => {}
