@@ -315,28 +315,35 @@ fn the_autopilot_stage_killed_mid_mission_is_restarted_and_the_mission_ends_the_
     assert_nothing_left(m);
 }
 
+/// The autopilot stage run alone by a test; stopped when dropped (SIGTERM, then SIGKILL after
+/// 5 s), also when the test fails before it stops it.
+struct AloneStage(Child);
+
+impl Drop for AloneStage {
+    fn drop(&mut self) {
+        let c = &mut self.0;
+        let _ = testkit::signal(c.id(), Signal::SIGTERM);
+        if !wait_for(Duration::from_secs(5), || {
+            matches!(c.try_wait(), Ok(Some(_)))
+        }) {
+            let _ = c.kill();
+        }
+        let _ = c.wait();
+    }
+}
+
 /// Runs the autopilot stage alone for mission `m`, its log in the test folder.
-fn autopilot_stage(m: &TestMission) -> Child {
+fn autopilot_stage(m: &TestMission) -> AloneStage {
     let out = std::fs::File::create(m.dir.join("autopilot.log")).expect("log");
-    Command::new(bin_dir().join("autopilot-stage"))
+    let child = Command::new(bin_dir().join("autopilot-stage"))
         .arg("--mission")
         .arg(&m.path)
         .stdin(Stdio::null())
         .stdout(out.try_clone().expect("log"))
         .stderr(out)
         .spawn()
-        .expect("start the autopilot stage")
-}
-
-/// Stops a stage started by a test: SIGTERM, then SIGKILL after 5 s.
-fn stop(mut c: Child) {
-    let _ = testkit::signal(c.id(), Signal::SIGTERM);
-    if !wait_for(Duration::from_secs(5), || {
-        matches!(c.try_wait(), Ok(Some(_)))
-    }) {
-        let _ = c.kill();
-    }
-    let _ = c.wait();
+        .expect("start the autopilot stage");
+    AloneStage(child)
 }
 
 #[test]
@@ -351,7 +358,7 @@ fn a_waypoint_outside_the_area_is_refused_and_one_inside_is_uploaded_acknowledge
         last.link_up() && (last.x_m - 100.0).abs() < 2.0 * 2.0,
         "{last:?}"
     );
-    stop(stage);
+    drop(stage);
     let l = std::fs::read_to_string(m.dir.join("autopilot.log")).unwrap_or_default();
     assert!(l.contains("lies outside the search area"), "{l}");
     drop(harness);
@@ -463,7 +470,7 @@ fn the_vehicle_holds_when_the_planner_goes_quiet_mid_leg() {
         "only the speed item: the leg was cut short"
     );
     assert!(l.contains("no planner for"), "{l}");
-    stop(stage);
+    drop(stage);
     drop(waypoints);
     drop(link);
     drop(harness);
