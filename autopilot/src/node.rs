@@ -507,10 +507,9 @@ impl AutopilotStage {
             }
         } else {
             tracing::info!("autopilot link up ({:?})", self.autopilot_kind());
-            if self.summary.link_losses > 0 && !self.mission_over {
-                // Whatever it did meanwhile, it holds until the leg is flown again.
-                self.request_mode(FlightMode::Hold, now);
-            } else if self.mission_over {
+            // After a loss, whatever it did meanwhile, it holds until the leg is flown again;
+            // after the mission's end it holds.
+            if self.summary.link_losses > 0 || self.mission_over {
                 self.request_mode(FlightMode::Hold, now);
             }
         }
