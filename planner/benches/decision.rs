@@ -49,6 +49,7 @@ fn update_and_decide(c: &mut Criterion) {
                 b.iter(|| {
                     belief.observe_nothing(current);
                     let state = SearchState {
+                        claimed: &[],
                         grid: &grid,
                         belief: &belief,
                         current,

@@ -43,6 +43,7 @@ fn main() -> anyhow::Result<()> {
     let mut clock_s = 0.0;
     for look in 1..=LOOKS {
         let state = SearchState {
+            claimed: &[],
             grid: &grid,
             belief: &belief,
             current,

@@ -4,7 +4,8 @@
 //! Zigzag, Lin & Goodrich 2014, the paper's windowing planner and our gain-rate planner), the
 //! rotary-wing energy model, and what the vehicle's planner stage flies: the online mission
 //! ([`online`]), its journal ([`journal`]), the set-up from a mission file ([`setup`]) and the
-//! stage's loop ([`node`]). The Monte Carlo study that flies these planners in simulation is
+//! stage's loop ([`node`]); for a fleet, the observations the vehicles share and the cells they
+//! claim ([`fleet`]). The Monte Carlo study that flies these planners in simulation is
 //! the `study` crate.
 //!
 //! Paper: Khosravi, Arora, Enayati, Pishro-Nik, "A Search and Detection Autonomous Drone
@@ -14,6 +15,7 @@
 pub mod belief;
 pub mod energy;
 pub mod evidence;
+pub mod fleet;
 pub mod ground_check;
 pub mod journal;
 pub mod node;

@@ -436,6 +436,7 @@ impl OnlineMission {
         }
         if self.pending.is_none() {
             let cell = self.planner.next_cell(&SearchState {
+                claimed: &[],
                 grid: &self.grid,
                 belief: &self.belief,
                 current: self.current,

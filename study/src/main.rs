@@ -1,5 +1,6 @@
 //! `planner` command: the paper's simulation study (`planner bench`).
 
+mod fleet_bench;
 mod operating_point;
 mod plot;
 
@@ -74,7 +75,7 @@ struct OperatingPointArgs {
 }
 
 #[derive(Parser)]
-struct BenchArgs {
+pub(crate) struct BenchArgs {
     /// Missions per scenario.
     #[arg(long, default_value_t = 1000)]
     missions: usize,
@@ -135,6 +136,11 @@ struct BenchArgs {
     /// Missions per point of the sweep.
     #[arg(long, default_value_t = 200)]
     sweep_missions: usize,
+    /// The fleet study instead: these numbers of vehicles (comma-separated or repeated, e.g.
+    /// `1,2,4,8`) fly every mission with the gain-rate planner, coordinated (one map and
+    /// claims), independent and on a static split, beside the fleet floor.
+    #[arg(long, value_delimiter = ',')]
+    vehicles: Vec<usize>,
 }
 
 fn main() -> Result<()> {
@@ -303,6 +309,9 @@ fn bench(args: BenchArgs) -> Result<()> {
         ),
         None => None,
     };
+    if !args.vehicles.is_empty() {
+        return fleet_bench::run(&args, &scenarios, &planners, json_file);
+    }
 
     let mut json_scenarios = serde_json::Map::new();
     for scenario in &scenarios {
@@ -356,11 +365,17 @@ fn bench(args: BenchArgs) -> Result<()> {
             "scenarios": json_scenarios,
             "sweep": sweep_json,
         });
-        file.set_len(0)
-            .and_then(|()| file.write_all(serde_json::to_string_pretty(&doc)?.as_bytes()))
-            .with_context(|| format!("writing {}", path.display()))?;
-        eprintln!("wrote {}", path.display());
+        write_json(path, file, &doc)?;
     }
+    Ok(())
+}
+
+/// Replaces the contents of the JSON output `file` (opened at start, at `path`) with `doc`.
+fn write_json(path: &Path, file: &mut std::fs::File, doc: &Value) -> Result<()> {
+    file.set_len(0)
+        .and_then(|()| file.write_all(serde_json::to_string_pretty(doc)?.as_bytes()))
+        .with_context(|| format!("writing {}", path.display()))?;
+    eprintln!("wrote {}", path.display());
     Ok(())
 }
 
@@ -433,14 +448,7 @@ fn compare_posterior(
         let a = PlannerSummary::from_outcomes(&paper.outcomes[i], limit);
         let b = PlannerSummary::from_outcomes(&run.outcomes[i], limit);
         let ratio = PairedRatio::new(&run.outcomes[i], &paper.outcomes[i]);
-        let shown = ratio.map_or("-".to_owned(), |r| {
-            let n = if r.missions < missions {
-                format!(" [{}]", r.missions)
-            } else {
-                String::new()
-            };
-            format!("{:.3} ± {:.3}{n}", r.ratio, r.std_error)
-        });
+        let shown = fmt_ratio(ratio, missions);
         println!(
             "   {:<16} {:>9.0} {:>9.0} {:>6.1}% {:>7.1} {:>9.0} {:>9.0} {:>6.1}% {:>7.1} {:>20}",
             kind.name(),
@@ -791,16 +799,6 @@ fn print_table(
         "median s"
     );
     let fmt_opt = |v: Option<f64>, prec: usize| v.map_or("-".to_owned(), |v| format!("{v:.prec$}"));
-    let fmt_ratio = |r: Option<PairedRatio>| {
-        r.map_or("-".to_owned(), |r| {
-            let n = if r.missions < missions {
-                format!(" [{}]", r.missions)
-            } else {
-                String::new()
-            };
-            format!("{:.3} ± {:.3}{n}", r.ratio, r.std_error)
-        })
-    };
     for row in rows {
         let s = &row.summary;
         let paper = paper_row(row.family);
@@ -810,8 +808,8 @@ fn print_table(
             s.mean_time_s,
             s.censored_mean_time_s,
             fmt_opt(paper.as_ref().map(|r| r.1), 0),
-            fmt_ratio(row.to_floor),
-            fmt_ratio(row.to_zigzag),
+            fmt_ratio(row.to_floor, missions),
+            fmt_ratio(row.to_zigzag, missions),
             fmt_opt(
                 paper.as_ref().and_then(|r| paper_zigzag.map(|z| r.1 / z)),
                 3
@@ -823,6 +821,19 @@ fn print_table(
             s.median_time_s,
         );
     }
+}
+
+/// A paired ratio as the tables show it: `ratio ± standard error`, and `[n]` when fewer than
+/// all `missions` were found by both.
+fn fmt_ratio(r: Option<PairedRatio>, missions: usize) -> String {
+    r.map_or("-".to_owned(), |r| {
+        let n = if r.missions < missions {
+            format!(" [{}]", r.missions)
+        } else {
+            String::new()
+        };
+        format!("{:.3} ± {:.3}{n}", r.ratio, r.std_error)
+    })
 }
 
 /// The planners named on the command line (all when none is named).

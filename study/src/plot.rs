@@ -1,6 +1,6 @@
 //! PNG figures of the study: share of missions finished against time, one mission's path
-//! over its prior (as the paper's Naive-algorithm figure), the W/M sweep, and the detector's
-//! operating curve.
+//! over its prior (as the paper's Naive-algorithm figure), the W/M sweep, the fleet's time to
+//! find against its size, and the detector's operating curve.
 
 use mission::grid::{CellId, Grid};
 use plotters::prelude::*;
@@ -163,43 +163,80 @@ pub fn path_over_prior(
 
 /// Ratio of windowing to Zigzag mean time against W, one line per cell count M.
 pub fn sweep(path: &Path, lines: &[(usize, Vec<(usize, f64)>)]) -> Result<(), PlotError> {
+    let series: Vec<(String, Vec<(f64, f64)>)> = lines
+        .iter()
+        .map(|(m, points)| {
+            let pts = points.iter().map(|&(w, r)| (w as f64, r)).collect();
+            (format!("M = {m}"), pts)
+        })
+        .collect();
+    line_chart(
+        path,
+        "windowing / zigzag mean time to find",
+        ("window W (cells)", "time ratio"),
+        &series,
+    )
+}
+
+/// A fleet's time to find over one vehicle's against the number of vehicles, one line per
+/// mode (and the fleet floor, and the ideal 1/N).
+pub fn fleet(
+    path: &Path,
+    title: &str,
+    lines: &[(String, Vec<(usize, f64)>)],
+) -> Result<(), PlotError> {
+    let series: Vec<(String, Vec<(f64, f64)>)> = lines
+        .iter()
+        .map(|(name, points)| {
+            let pts = points.iter().map(|&(n, r)| (n as f64, r)).collect();
+            (name.clone(), pts)
+        })
+        .collect();
+    line_chart(
+        path,
+        title,
+        ("vehicles N", "mean time to find / one vehicle's (paired)"),
+        &series,
+    )
+}
+
+/// Lines with their points marked, from x = 0.5 below the first point, y from 0.
+fn line_chart(
+    path: &Path,
+    title: &str,
+    (x_desc, y_desc): (&str, &str),
+    series: &[(String, Vec<(f64, f64)>)],
+) -> Result<(), PlotError> {
     let err = plot_err(path);
-    let w_max = lines
-        .iter()
-        .flat_map(|(_, p)| p.iter().map(|&(w, _)| w))
-        .max()
-        .unwrap_or(1) as f64;
-    let r_max = lines
-        .iter()
-        .flat_map(|(_, p)| p.iter().map(|&(_, r)| r))
-        .fold(0.1_f64, f64::max);
+    let points = || series.iter().flat_map(|(_, p)| p.iter().copied());
+    let x_max = points().map(|(x, _)| x).fold(1.0_f64, f64::max);
+    let y_max = points().map(|(_, y)| y).fold(0.1_f64, f64::max);
     let root = BitMapBackend::new(path, (900, 600)).into_drawing_area();
     root.fill(&WHITE).map_err(&err)?;
     let mut chart = ChartBuilder::on(&root)
-        .caption("windowing / zigzag mean time to find", ("sans-serif", 24))
+        .caption(title, ("sans-serif", 24))
         .margin(12)
         .x_label_area_size(40)
         .y_label_area_size(50)
-        .build_cartesian_2d(0.5..w_max + 0.5, 0.0..r_max * 1.1)
+        .build_cartesian_2d(0.5..x_max + 0.5, 0.0..y_max * 1.1)
         .map_err(&err)?;
     chart
         .configure_mesh()
-        .x_desc("window W (cells)")
-        .y_desc("time ratio")
+        .x_desc(x_desc)
+        .y_desc(y_desc)
         .draw()
         .map_err(&err)?;
-    for (k, (m, points)) in lines.iter().enumerate() {
+    for (k, (name, pts)) in series.iter().enumerate() {
         let colour = PALETTE[k % PALETTE.len()];
-        let pts: Vec<(f64, f64)> = points.iter().map(|&(w, r)| (w as f64, r)).collect();
         chart
             .draw_series(LineSeries::new(pts.clone(), colour.stroke_width(2)))
             .map_err(&err)?
-            .label(format!("M = {m}"))
+            .label(name.clone())
             .legend(move |(x, y)| {
                 PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
             });
         chart
-            .draw_series(pts.into_iter().map(|p| Circle::new(p, 4, colour.filled())))
+            .draw_series(pts.iter().map(|&p| Circle::new(p, 4, colour.filled())))
             .map_err(&err)?;
     }
     chart

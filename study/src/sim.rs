@@ -258,14 +258,47 @@ impl Sensing {
     }
 }
 
-/// The bookkeeping of one mission that the planners' missions and the floor share: the clock,
-/// the energy, the sensor's answer to each look, the update and the limits.
-pub(crate) struct Looks {
+/// The simulated world of one mission: where the target is, the detector, and how often each
+/// cell has been photographed, by any vehicle, so that the k-th look at a cell gives the same
+/// reading whoever takes it (common random numbers across planners and fleet sizes).
+pub(crate) struct World {
     visits: Vec<u32>,
-    clock: MissionClock,
-    outcome: MissionOutcome,
     sensing: Sensing,
     target: CellId,
+}
+
+impl World {
+    pub(crate) fn new(grid: &Grid, target: CellId, sensing: Sensing) -> World {
+        World {
+            visits: vec![0u32; grid.len()],
+            sensing,
+            target,
+        }
+    }
+
+    /// The cell that holds the target.
+    pub(crate) fn target(&self) -> CellId {
+        self.target
+    }
+
+    /// The next look at `cell`: the detector's reading, applied to `belief` by the look policy
+    /// (the online mission's code); true when the policy calls the ground team.
+    pub(crate) fn look(&mut self, belief: &mut Belief, cell: CellId) -> bool {
+        let visit = self.visits[cell];
+        self.visits[cell] += 1;
+        let reading = self.sensing.detector.reading(cell, visit, self.target);
+        // `Sensing::new` refused a policy that needs scores the detector does not give.
+        let step = self.sensing.policy.apply(belief, cell, reading);
+        matches!(step, Ok(Step::Check { .. }))
+    }
+}
+
+/// The bookkeeping of one mission that the planners' missions and the floor share: the clock,
+/// the energy, the world's answer to each look, the update and the limits.
+pub(crate) struct Looks {
+    world: World,
+    clock: MissionClock,
+    outcome: MissionOutcome,
     params: MissionParams,
 }
 
@@ -286,7 +319,7 @@ impl Looks {
         params: &MissionParams,
     ) -> Looks {
         Looks {
-            visits: vec![0u32; grid.len()],
+            world: World::new(grid, target, sensing),
             clock: MissionClock::default(),
             outcome: MissionOutcome {
                 end: MissionEnd::TimeLimit,
@@ -295,8 +328,6 @@ impl Looks {
                 looks: 0,
                 false_alarms: 0,
             },
-            sensing,
-            target,
             params: *params,
         }
     }
@@ -315,14 +346,9 @@ impl Looks {
         self.clock.charge(time_s, energy_j);
         let o = &mut self.outcome;
         o.looks += 1;
-        let visit = self.visits[cell];
-        self.visits[cell] += 1;
         let mut end = None;
-        let reading = self.sensing.detector.reading(cell, visit, self.target);
-        // `Sensing::new` refused a policy that needs scores the detector does not give.
-        let step = self.sensing.policy.apply(belief, cell, reading);
-        if let Ok(Step::Check { .. }) = step {
-            if cell == self.target {
+        if self.world.look(belief, cell) {
+            if cell == self.world.target() {
                 end = Some(MissionEnd::Found);
             } else {
                 o.false_alarms += 1;
@@ -403,6 +429,7 @@ fn fly_looks(
     let mut current = start;
     loop {
         let next = planner.next_cell(&SearchState {
+            claimed: &[],
             grid,
             belief,
             current,

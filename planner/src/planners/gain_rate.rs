@@ -65,6 +65,8 @@ pub struct GainRate {
     far: usize,
     spacing: usize,
     band: f64,
+    /// The last decision's plan: the best prefix of the winning rollout.
+    plan: Vec<CellId>,
 }
 
 /// Leaves the best-first search may visit per distant candidate it is asked for.
@@ -99,6 +101,7 @@ impl GainRate {
             far,
             spacing,
             band: 1.0,
+            plan: Vec::new(),
         }
     }
 
@@ -161,8 +164,10 @@ impl GainRate {
                     let (tc, tr) = state.grid.col_row(taken);
                     tc.abs_diff(b.col) > self.spacing || tr.abs_diff(b.row) > self.spacing
                 });
-                if spaced && (b.col.abs_diff(cc) > 1 || b.row.abs_diff(cr) > 1) {
-                    out.push(state.grid.id(b.col, b.row));
+                let cell = state.grid.id(b.col, b.row);
+                let near = b.col.abs_diff(cc) <= 1 && b.row.abs_diff(cr) <= 1;
+                if spaced && !near && !state.is_claimed(cell) {
+                    out.push(cell);
                 }
                 continue;
             }
@@ -173,8 +178,15 @@ impl GainRate {
     }
 
     /// Best prefix gain rate of the plan that starts by flying to `first`, each look valued
-    /// at most at `cap`.
-    fn rollout_rate(&self, state: &SearchState<'_>, first: CellId, cap: f64) -> f64 {
+    /// at most at `cap`; a cell another vehicle has claimed is valued as if that vehicle's
+    /// look had already missed. `record`, when given, receives the looks of the best prefix.
+    fn rollout_rate(
+        &self,
+        state: &SearchState<'_>,
+        first: CellId,
+        cap: f64,
+        mut record: Option<&mut Vec<CellId>>,
+    ) -> f64 {
         let grid = state.grid;
         let belief = state.belief;
         let kin = state.kinematics;
@@ -186,12 +198,18 @@ impl GainRate {
             let misses = planned
                 .iter()
                 .find(|(c, _)| *c == cell)
-                .map_or(0, |&(_, n)| n);
+                .map_or(0, |&(_, n)| n)
+                + i32::from(state.is_claimed(cell));
             (belief.p(cell) * e_d.powi(misses)).min(cap)
         };
         let mut time = kin.travel_s(grid, state.current, first) + kin.hover_s;
-        let mut gain = q * belief.p(first).min(cap);
+        let mut gain = q * p_eff(&planned, first);
         let mut best = gain / time;
+        let (mut looks, mut best_len) = (1, 1);
+        if let Some(r) = record.as_deref_mut() {
+            r.clear();
+            r.push(first);
+        }
         planned.push((first, 1));
         let mut at = first;
         for _ in 1..self.depth {
@@ -209,12 +227,22 @@ impl GainRate {
             let Some((_, n, g, t)) = step else { break };
             time += t;
             gain += g;
-            best = best.max(gain / time);
+            looks += 1;
+            if gain / time > best {
+                best = gain / time;
+                best_len = looks;
+            }
+            if let Some(r) = record.as_deref_mut() {
+                r.push(n);
+            }
             match planned.iter_mut().find(|(c, _)| *c == n) {
                 Some(entry) => entry.1 += 1,
                 None => planned.push((n, 1)),
             }
             at = n;
+        }
+        if let Some(r) = record {
+            r.truncate(best_len);
         }
         best
     }
@@ -251,12 +279,20 @@ impl Planner for GainRate {
         let cap = self.value_cap(state, pyramid);
         let mut best: Option<(f64, CellId)> = None;
         for &c in &candidates {
-            let rate = self.rollout_rate(state, c, cap);
+            let rate = self.rollout_rate(state, c, cap, None);
             if best.is_none_or(|(r, _)| rate > r) {
                 best = Some((rate, c));
             }
         }
-        best.map_or(state.current, |(_, c)| c)
+        let next = best.map_or(state.current, |(_, c)| c);
+        let mut plan = std::mem::take(&mut self.plan);
+        self.rollout_rate(state, next, cap, Some(&mut plan));
+        self.plan = plan;
+        next
+    }
+
+    fn plan(&self) -> &[CellId] {
+        &self.plan
     }
 }
 
@@ -269,6 +305,7 @@ mod tests {
 
     fn state<'a>(grid: &'a Grid, belief: &'a Belief, current: CellId) -> SearchState<'a> {
         SearchState {
+            claimed: &[],
             grid,
             belief,
             current,
@@ -339,6 +376,50 @@ mod tests {
         assert!(
             (30..34).contains(&c) && (30..34).contains(&r),
             "went to {c},{r}"
+        );
+    }
+
+    #[test]
+    fn a_second_vehicle_leaves_the_first_ones_plan_to_it() {
+        // Two bumps of 4×4 cells, the nearer one richer: alone, both vehicles would fly to it.
+        let grid = Grid::new(40, 40, 30.0, 30.0);
+        let mut w = vec![1e-9; grid.len()];
+        for c in 0..4 {
+            for r in 0..4 {
+                w[grid.id(10 + c, 10 + r)] = 1.0;
+                w[grid.id(30 + c, 30 + r)] = 0.8;
+            }
+        }
+        let belief = belief_with_pyramid(&grid, w);
+        let in_bump = |cell: CellId, at: usize| {
+            let (c, r) = grid.col_row(cell);
+            (at..at + 4).contains(&c) && (at..at + 4).contains(&r)
+        };
+        let mut first = GainRate::default();
+        let a = first.next_cell(&state(&grid, &belief, 0));
+        assert!(in_bump(a, 10), "the first goes to the richer bump");
+        let plan = first.plan().to_vec();
+        assert_eq!(plan[0], a, "the plan starts with the chosen cell");
+        assert!(
+            plan.len() > 1 && plan.iter().all(|&c| in_bump(c, 10)),
+            "{plan:?}"
+        );
+        let alone = GainRate::default().next_cell(&state(&grid, &belief, 0));
+        assert_eq!(alone, a, "without claims the second does the same");
+        let mut claimed = plan.clone();
+        claimed.sort_unstable();
+        claimed.dedup();
+        // Claimed cells count as already missed once (×e_d = 0.1) in the rollouts; the second
+        // vehicle needs its own cells, not the first one's.
+        let mut with_claims = state(&grid, &belief, 0);
+        with_claims.claimed = &claimed;
+        let mut second = GainRate::default();
+        let b = second.next_cell(&with_claims);
+        assert!(!claimed.contains(&b), "went to a claimed cell {b}");
+        assert!(
+            second.plan().iter().all(|c| !claimed.contains(c)),
+            "the second plan avoids every claimed cell: {:?}",
+            second.plan()
         );
     }
 

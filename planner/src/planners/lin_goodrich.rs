@@ -894,6 +894,7 @@ mod tests {
         let mut path = Vec::with_capacity(steps);
         for _ in 0..steps {
             let next = planner.next_cell(&SearchState {
+                claimed: &[],
                 grid,
                 belief: &belief,
                 current,

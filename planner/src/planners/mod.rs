@@ -137,6 +137,19 @@ pub struct SearchState<'a> {
     pub current: CellId,
     /// Speed and hover time.
     pub kinematics: Kinematics,
+    /// Cells the other vehicles of a fleet have claimed for their next looks
+    /// ([`crate::fleet::Claims::active`]: sorted, no repeats), which this vehicle should leave
+    /// to them; empty for a vehicle alone. Only the gain-rate planner reads it (its fleet
+    /// form); the others plan as if alone.
+    pub claimed: &'a [CellId],
+}
+
+impl SearchState<'_> {
+    /// Whether another vehicle has claimed `cell`.
+    #[inline]
+    pub fn is_claimed(&self, cell: CellId) -> bool {
+        !self.claimed.is_empty() && self.claimed.binary_search(&cell).is_ok()
+    }
 }
 
 /// A search planner: given the state, the next cell to photograph. Called once per look; the
@@ -146,6 +159,12 @@ pub trait Planner: Send {
     fn name(&self) -> &str;
     /// The next cell to fly to and photograph (may be the current cell: look again).
     fn next_cell(&mut self, state: &SearchState<'_>) -> CellId;
+    /// The looks the last decision planned, starting with the cell [`Planner::next_cell`]
+    /// returned: what this vehicle claims in a fleet. A planner that plans one look at a time
+    /// gives none, and the caller claims the returned cell alone.
+    fn plan(&self) -> &[CellId] {
+        &[]
+    }
 }
 
 /// The planners the study knows, with their parameters.

@@ -288,6 +288,7 @@ mod tests {
         let mut visited = Vec::new();
         for _ in 0..16 {
             current = planner.next_cell(&SearchState {
+                claimed: &[],
                 grid: &grid,
                 belief: &belief,
                 current,
@@ -319,6 +320,7 @@ mod tests {
         let belief = Belief::new(&grid, &prior, SensorModel::new(0.1, 0.0).unwrap(), 10);
         let mut planner = Windowing::new(&grid, 10);
         let next = planner.next_cell(&SearchState {
+            claimed: &[],
             grid: &grid,
             belief: &belief,
             current: 0,
@@ -335,6 +337,7 @@ mod tests {
         let mut planner = Windowing::new(&grid, 1);
         assert_eq!(
             planner.next_cell(&SearchState {
+                claimed: &[],
                 grid: &grid,
                 belief: &belief,
                 current: 0,
