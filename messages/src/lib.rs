@@ -18,8 +18,9 @@ pub mod wire;
 pub use command::{CommandArea, CommandError, GroundCommand, PlannerCommand, PriorUpdate, Verdict};
 pub use wire::{
     AUTOPILOT_ARMED, AUTOPILOT_HOLDING, AUTOPILOT_LINK_UP, AUTOPILOT_RETURNING, AlertEvent,
-    AutopilotState, Command, CommandReply, Detection, HEARTBEAT_PERIOD_MS, Heartbeat, MAX_PERSONS,
-    MapChange, MissionState, MissionStatus, PersonBox, SnapshotHeader, Waypoint,
+    AutopilotState, Command, CommandReply, Detection, FleetIn, FleetKind, FleetOut, FleetRecord,
+    HEARTBEAT_PERIOD_MS, Heartbeat, MAX_CLAIM_CELLS, MAX_PERSONS, MapChange, MissionState,
+    MissionStatus, PersonBox, SnapshotHeader, VEHICLE_ID_LEN, Waypoint,
 };
 
 use iceoryx2_bb_derive_macros::ZeroCopySend;

@@ -606,6 +606,109 @@ impl AutopilotState {
     }
 }
 
+/// Cells one [`FleetRecord`] claim can carry: the gain-rate planner's plan is 12 looks.
+pub const MAX_CLAIM_CELLS: usize = 16;
+/// Bytes of a vehicle id in a [`FleetRecord`] (the id's rule allows at most 64).
+pub const VEHICLE_ID_LEN: usize = 64;
+
+/// What a [`FleetRecord`] carries, as its `kind` holds it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum FleetKind {
+    /// A look with its likelihood ratio.
+    Look = 1,
+    /// The ground team rejected a detection in the cell: ruled out.
+    Rejected = 2,
+    /// The ground team confirmed the target in the cell: the search is over for the fleet.
+    Confirmed = 3,
+    /// The cells the vehicle plans to photograph next (its claim).
+    Claim = 4,
+}
+
+impl FleetKind {
+    /// Parses a wire value; `None` for an unknown one.
+    pub fn from_raw(raw: u32) -> Option<FleetKind> {
+        [Self::Look, Self::Rejected, Self::Confirmed, Self::Claim]
+            .into_iter()
+            .find(|k| *k as u32 == raw)
+    }
+}
+
+/// One vehicle's word to the rest of its fleet (one search, several vehicles): an observation
+/// (look, rejection, confirmation) keyed by (vehicle, sequence), or its claim. It travels
+/// planner → telemetry as [`FleetOut`] (the vehicle's own) and telemetry → planner as
+/// [`FleetIn`] (the others'), and between vehicles over zenoh as JSON.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct FleetRecord {
+    /// The observation's place in its vehicle's sequence (1, 2, …); 0 for a claim.
+    pub sequence: u64,
+    /// The search's fingerprint (its id, grid and prior): a record of another search, or of
+    /// the same id on another grid, is refused.
+    pub search: u64,
+    /// The sender's mission clock when it made the record, seconds.
+    pub time_s: f64,
+    /// A look's likelihood ratio; NaN for the other kinds.
+    pub ratio: f64,
+    /// [`WIRE_VERSION`] of the sender.
+    pub version: u32,
+    /// [`FleetKind`] wire value.
+    pub kind: u32,
+    /// The observed cell (an observation).
+    pub cell: CellId,
+    /// Cells of a claim in use in `cells`.
+    pub claim_len: u32,
+    /// A claim's cells, the first `claim_len` in use.
+    pub cells: [CellId; MAX_CLAIM_CELLS],
+    /// The id of the vehicle that made it, UTF-8, NUL-padded.
+    pub vehicle: [u8; VEHICLE_ID_LEN],
+}
+
+impl FleetRecord {
+    /// An empty record of `kind` from `vehicle` (cut to [`VEHICLE_ID_LEN`] bytes).
+    pub fn new(kind: FleetKind, vehicle: &str, search: u64) -> FleetRecord {
+        FleetRecord {
+            sequence: 0,
+            search,
+            time_s: 0.0,
+            ratio: f64::NAN,
+            version: WIRE_VERSION,
+            kind: kind as u32,
+            cell: 0,
+            claim_len: 0,
+            cells: [0; MAX_CLAIM_CELLS],
+            vehicle: padded(vehicle),
+        }
+    }
+
+    /// The sender's vehicle id.
+    pub fn vehicle(&self) -> String {
+        unpadded(&self.vehicle)
+    }
+
+    /// The claim's cells (at most [`MAX_CLAIM_CELLS`], whatever `claim_len` says).
+    pub fn claim(&self) -> &[CellId] {
+        &self.cells[..(self.claim_len as usize).min(MAX_CLAIM_CELLS)]
+    }
+
+    /// Sets the claim to the first [`MAX_CLAIM_CELLS`] of `cells`.
+    pub fn set_claim(&mut self, cells: &[CellId]) {
+        let n = cells.len().min(MAX_CLAIM_CELLS);
+        self.cells[..n].copy_from_slice(&cells[..n]);
+        self.claim_len = n as u32;
+    }
+}
+
+/// The vehicle's own [`FleetRecord`], planner → telemetry (which shares it with the fleet).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct FleetOut(pub FleetRecord);
+
+/// Another vehicle's [`FleetRecord`], telemetry → planner.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct FleetIn(pub FleetRecord);
+
 fn padded<const N: usize>(text: &str) -> [u8; N] {
     let mut out = [0; N];
     let mut end = text.len().min(N);
@@ -643,6 +746,24 @@ mod tests {
         assert_eq!(size_of::<CommandReply>(), 8 + 2 * 4 + REASON_LEN);
         assert_eq!(size_of::<AlertEvent>(), 2 * 8 + 4 * 4);
         assert_eq!(size_of::<SnapshotHeader>(), 3 * 8 + 4 * 4);
+        assert_eq!(
+            size_of::<FleetRecord>(),
+            4 * 8 + 4 * 4 + MAX_CLAIM_CELLS * 4 + VEHICLE_ID_LEN
+        );
+        assert_eq!(size_of::<FleetOut>(), size_of::<FleetRecord>());
+    }
+
+    #[test]
+    fn a_fleet_record_keeps_its_vehicle_and_at_most_a_full_claim() {
+        let mut r = FleetRecord::new(FleetKind::Claim, "uav-2", 9);
+        assert_eq!(r.vehicle(), "uav-2");
+        assert_eq!(FleetKind::from_raw(r.kind), Some(FleetKind::Claim));
+        assert_eq!(FleetKind::from_raw(0), None);
+        let cells: Vec<CellId> = (0..40).collect();
+        r.set_claim(&cells);
+        assert_eq!(r.claim(), &cells[..MAX_CLAIM_CELLS]);
+        r.claim_len = 1000; // from shared memory: never read past the array
+        assert_eq!(r.claim().len(), MAX_CLAIM_CELLS);
     }
 
     #[test]

@@ -359,6 +359,40 @@ pub struct TelemetryConfig {
     pub access_control: Option<PathBuf>,
 }
 
+/// One search flown by several vehicles: the vehicles whose mission files name the same
+/// `search` (and the same area and prior) share every look over the ground link, plan around
+/// each other's claims, and stop together when one's find is confirmed (each then does what
+/// its `autopilot.on_end` says).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FleetConfig {
+    /// The search's id, the same in every vehicle's file (letters, digits, '-', '_').
+    pub search: String,
+    /// Another vehicle's claim lapses when nothing has been heard from it for this long, in
+    /// seconds of this vehicle's mission clock: its cells are then searched by the others.
+    #[serde(default = "default_claim_ttl")]
+    pub claim_ttl_s: f64,
+}
+
+fn default_claim_ttl() -> f64 {
+    60.0
+}
+
+impl FleetConfig {
+    fn check(&self) -> Result<(), Bad> {
+        messages::validate_vehicle_id(&self.search).map_err(|_| {
+            Bad::new(
+                "fleet.search",
+                format!(
+                    "{:?} is not a search id: use 1 to 64 letters, digits, '-' or '_'",
+                    self.search
+                ),
+            )
+        })?;
+        positive("fleet.claim_ttl_s", self.claim_ttl_s)
+    }
+}
+
 fn default_prefix() -> String {
     "sar".into()
 }
@@ -721,6 +755,10 @@ pub struct MissionFile {
     /// the camera flies its own simulated vehicle.
     #[serde(default)]
     pub autopilot: Option<AutopilotConfig>,
+    /// One search with other vehicles; needs the telemetry stage, which carries the fleet's
+    /// looks.
+    #[serde(default)]
+    pub fleet: Option<FleetConfig>,
     /// Outputs.
     pub output: OutputConfig,
     /// How launch runs each stage, by name.
@@ -820,6 +858,7 @@ impl MissionFile {
         self.planner.check().map_err(at)?;
         self.check_stages_present().map_err(at)?;
         self.check_ground(path)?;
+        self.check_fleet().map_err(at)?;
         self.check_autopilot().map_err(at)?;
         self.check_stage_entries().map_err(at)
     }
@@ -876,6 +915,21 @@ impl MissionFile {
             .at(path)),
             (_, false) => Ok(()),
         }
+    }
+
+    /// The fleet section and the telemetry stage that carries the fleet's looks.
+    fn check_fleet(&self) -> Result<(), Bad> {
+        let Some(fleet) = &self.fleet else {
+            return Ok(());
+        };
+        fleet.check()?;
+        if !self.stages.contains_key("telemetry") {
+            return Err(Bad::new(
+                "fleet",
+                "needs `[stages.telemetry]`: the fleet's looks travel over the ground link",
+            ));
+        }
+        Ok(())
     }
 
     /// The autopilot section, the stage that speaks it, and the geographic origin its
@@ -1368,6 +1422,35 @@ mod tests {
         assert!(
             e.to_string()
                 .contains("`stages.detector.required` cannot be false"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn a_fleet_needs_a_search_id_and_the_telemetry_stage() {
+        let telemetry = "\n[telemetry]\nlisten = [\"tcp/127.0.0.1:7447\"]\n\n[stages.telemetry]\ncommand = \"telemetry-stage\"\n";
+        let fleet = "\n[fleet]\nsearch = \"valley-1\"\n";
+        let m =
+            MissionFile::parse(&(valid() + fleet + telemetry), Path::new("m.toml")).expect("valid");
+        let f = m.fleet.expect("a fleet");
+        assert_eq!((f.search.as_str(), f.claim_ttl_s), ("valley-1", 60.0));
+        let e = MissionFile::parse(&(valid() + fleet), Path::new("m.toml")).unwrap_err();
+        assert!(
+            e.to_string().contains("`fleet` needs `[stages.telemetry]`"),
+            "{e}"
+        );
+        let bad = fleet.replace("valley-1", "valley 1");
+        let e = MissionFile::parse(&(valid() + &bad + telemetry), Path::new("m.toml")).unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("`fleet.search` \"valley 1\" is not a search id"),
+            "{e}"
+        );
+        let bad = format!("{fleet}claim_ttl_s = 0\n");
+        let e = MissionFile::parse(&(valid() + &bad + telemetry), Path::new("m.toml")).unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("`fleet.claim_ttl_s` must be a positive"),
             "{e}"
         );
     }

@@ -21,8 +21,9 @@ pub use logging::init_logging;
 pub use stage_loop::{Ended, Flow, HeartbeatSender, StageLoop, run_loop};
 
 use messages::{
-    AlertEvent, AutopilotState, Command, CommandReply, Detection, FrameHeader, Heartbeat,
-    MapChange, MissionStatus, SnapshotHeader, VehicleIdError, Waypoint, validate_vehicle_id,
+    AlertEvent, AutopilotState, Command, CommandReply, Detection, FleetIn, FleetOut, FrameHeader,
+    Heartbeat, MapChange, MissionStatus, SnapshotHeader, VehicleIdError, Waypoint,
+    validate_vehicle_id,
 };
 use std::fmt::Debug;
 use std::time::Duration;
@@ -151,6 +152,14 @@ impl Message for MissionStatus {
 }
 impl Message for AutopilotState {
     const TOPIC: &'static str = "autopilot";
+}
+impl Message for FleetOut {
+    const TOPIC: &'static str = "fleet-out";
+    const EVENT: &'static str = PLANNER_OUTPUT_EVENT;
+}
+impl Message for FleetIn {
+    const TOPIC: &'static str = "fleet-in";
+    const EVENT: &'static str = PLANNER_WAKE_EVENT;
 }
 impl Message for Heartbeat {
     const TOPIC: &'static str = "heartbeat";
