@@ -623,14 +623,23 @@ pub enum FleetKind {
     Confirmed = 3,
     /// The cells the vehicle plans to photograph next (its claim).
     Claim = 4,
+    /// (telemetry → its own planner, on [`FleetIn`]) send the vehicle's own observations again
+    /// from `sequence` on: telemetry lost some (it restarted, or its inbox overflowed).
+    Resend = 5,
 }
 
 impl FleetKind {
     /// Parses a wire value; `None` for an unknown one.
     pub fn from_raw(raw: u32) -> Option<FleetKind> {
-        [Self::Look, Self::Rejected, Self::Confirmed, Self::Claim]
-            .into_iter()
-            .find(|k| *k as u32 == raw)
+        [
+            Self::Look,
+            Self::Rejected,
+            Self::Confirmed,
+            Self::Claim,
+            Self::Resend,
+        ]
+        .into_iter()
+        .find(|k| *k as u32 == raw)
     }
 }
 

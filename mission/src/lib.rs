@@ -39,6 +39,47 @@ impl MissionFile {
         }
         .grid()
     }
+
+    /// The fingerprint of the search this vehicle flies with its fleet (`[fleet]`), `None`
+    /// alone: a hash of the search id, the area and the prior (a raster prior by its file's
+    /// bytes, not its path), so vehicles that share a search id but would build different maps
+    /// refuse each other's looks. Refused when a raster prior cannot be read.
+    pub fn search_fingerprint(&self) -> Result<Option<u64>, MissionError> {
+        let Some(fleet) = &self.fleet else {
+            return Ok(None);
+        };
+        let a = &self.area;
+        let mut text = format!(
+            "{}|{:?}|{:?}|{:?}|{:?}|{:?}|{:?}|{:?}|{:?}|{:?}|",
+            fleet.search,
+            a.width_m,
+            a.height_m,
+            a.altitude_m,
+            a.fov_x_deg,
+            a.fov_y_deg,
+            a.overlap_x,
+            a.overlap_y,
+            a.origin_lat_deg,
+            a.origin_lon_deg
+        )
+        .into_bytes();
+        match &self.prior {
+            PriorConfig::Raster { path } => {
+                text.extend(
+                    std::fs::read(path).map_err(|source| MissionError::Unreadable {
+                        path: path.clone(),
+                        source,
+                    })?,
+                )
+            }
+            other => text.extend(format!("{other:?}").into_bytes()),
+        }
+        Ok(Some(text.chunks(8).fold(0x5ea7_c4f1_ee70_0001, |h, c| {
+            let mut word = [0u8; 8];
+            word[..c.len()].copy_from_slice(c);
+            mix64(h ^ u64::from_le_bytes(word))
+        })))
+    }
 }
 
 /// SplitMix64 finaliser: a well-mixed 64-bit hash. The simulated world derives its common

@@ -1456,6 +1456,28 @@ mod tests {
     }
 
     #[test]
+    fn vehicles_of_one_search_share_its_fingerprint_and_other_maps_do_not() {
+        let telemetry = "\n[telemetry]\nlisten = [\"tcp/127.0.0.1:7447\"]\n\n[stages.telemetry]\ncommand = \"telemetry-stage\"\n";
+        let fp = |text: String| {
+            MissionFile::parse(&text, Path::new("m.toml"))
+                .expect("valid")
+                .search_fingerprint()
+                .expect("readable")
+        };
+        let fleet = |search: &str| format!("\n[fleet]\nsearch = \"{search}\"\n{telemetry}");
+        assert_eq!(fp(valid()), None, "alone");
+        let a = fp(valid() + &fleet("s1"));
+        assert!(a.is_some());
+        let other_vehicle = valid().replacen("vehicle = \"t1\"", "vehicle = \"t2\"", 1);
+        assert_ne!(other_vehicle, valid());
+        assert_eq!(fp(other_vehicle + &fleet("s1")), a);
+        assert_ne!(fp(valid() + &fleet("s2")), a);
+        let other_prior = valid().replacen("x_m = 100.0", "x_m = 101.0", 1);
+        assert_ne!(other_prior, valid());
+        assert_ne!(fp(other_prior + &fleet("s1")), a);
+    }
+
+    #[test]
     fn refuses_a_missing_model_by_key() {
         let text = valid().replace("m.onnx", "missing.onnx");
         let e = MissionFile::parse(&text, Path::new("m.toml")).unwrap_err();
