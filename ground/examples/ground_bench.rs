@@ -105,6 +105,7 @@ impl Rig {
         let port = testkit::free_port();
         let scheme = if tls.is_some() { "tls" } else { "tcp" };
         let telemetry = Telemetry {
+            connect: Vec::new(),
             prefix: Some(PREFIX.into()),
             listen: vec![format!("{scheme}/127.0.0.1:{port}")],
             map_rate_hz: Some(20.0),

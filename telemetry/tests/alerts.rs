@@ -59,6 +59,7 @@ fn write_mission(dir: &Path, vehicle: &str, endpoint: &str) -> PathBuf {
     m.detector.model = repo().join("models/sar.onnx");
     m.output_dir = dir.join("out");
     m.telemetry = Some(Telemetry {
+        connect: Vec::new(),
         prefix: Some(PREFIX.into()),
         listen: vec![endpoint.to_owned()],
         map_rate_hz: None,

@@ -33,6 +33,8 @@ pub struct Mission {
     pub telemetry: Option<Telemetry>,
     /// `[autopilot]`, when given.
     pub autopilot: Option<Autopilot>,
+    /// `[fleet]`, when given.
+    pub fleet: Option<Fleet>,
     /// `[stages.<name>]`, in this order.
     pub stages: Vec<Stage>,
 }
@@ -166,10 +168,21 @@ pub struct Telemetry {
     pub prefix: Option<String>,
     /// `listen`: zenoh endpoints.
     pub listen: Vec<String>,
+    /// `connect`: zenoh endpoints, when not empty.
+    pub connect: Vec<String>,
     /// `map_rate_hz`, when given.
     pub map_rate_hz: Option<f64>,
     /// `tls`, when given.
     pub tls: Option<Tls>,
+}
+
+/// The `[fleet]` table.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Fleet {
+    /// `search`: the search's id.
+    pub search: String,
+    /// `claim_ttl_s`, when given.
+    pub claim_ttl_s: Option<f64>,
 }
 
 /// The `[autopilot]` table.
@@ -260,6 +273,7 @@ impl Mission {
             output_dir: "out".into(),
             telemetry: None,
             autopilot: None,
+            fleet: None,
             stages: Stage::vehicle(None, None),
         }
     }
@@ -389,6 +403,10 @@ impl Mission {
             }
             let listen: Vec<String> = tm.listen.iter().map(|e| string(e)).collect();
             line(&mut t, "listen", &format!("[{}]", listen.join(", ")));
+            if !tm.connect.is_empty() {
+                let connect: Vec<String> = tm.connect.iter().map(|e| string(e)).collect();
+                line(&mut t, "connect", &format!("[{}]", connect.join(", ")));
+            }
             if let Some(hz) = tm.map_rate_hz {
                 line(&mut t, "map_rate_hz", &float(hz));
             }
@@ -404,6 +422,13 @@ impl Mission {
         }
         if let Some(a) = &self.autopilot {
             render_autopilot(&mut t, a);
+        }
+        if let Some(f) = &self.fleet {
+            t.push_str("[fleet]\n");
+            line(&mut t, "search", &string(&f.search));
+            if let Some(ttl) = f.claim_ttl_s {
+                line(&mut t, "claim_ttl_s", &float(ttl));
+            }
         }
         for s in &self.stages {
             let _ = writeln!(t, "[stages.{}]", s.name);
@@ -673,6 +698,7 @@ mod tests {
         m.planner.ground = Some("remote".into());
         m.planner.verdict_wait_ms = Some(60_000);
         m.telemetry = Some(Telemetry {
+            connect: vec!["tls/127.0.0.1:7448".into()],
             prefix: Some("sar".into()),
             listen: vec!["tls/127.0.0.1:7447".into()],
             map_rate_hz: Some(20.0),
@@ -684,7 +710,17 @@ mod tests {
         });
         m.stages = Stage::vehicle(Some(Path::new("/bin dir")), Some(20));
         m.set_stage(Stage::new("telemetry", "telemetry-stage"));
+        m.fleet = Some(Fleet {
+            search: "valley".into(),
+            claim_ttl_s: Some(20.0),
+        });
         let t = parse(&m.render());
+        assert_eq!(t["fleet"]["search"].as_str(), Some("valley"));
+        assert_eq!(t["fleet"]["claim_ttl_s"].as_float(), Some(20.0));
+        assert_eq!(
+            t["telemetry"]["connect"][0].as_str(),
+            Some("tls/127.0.0.1:7448")
+        );
         assert_eq!(t["area"]["height_m"].as_float(), Some(31_680.0));
         assert_eq!(t["area"]["origin_lon_deg"].as_float(), Some(-72.5301));
         assert_eq!(t["prior"]["uniform_weight"].as_float(), Some(0.3));

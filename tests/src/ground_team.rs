@@ -16,6 +16,7 @@ pub fn remote_ground(m: &mut Mission, port: u16, prefix: &str, verdict_wait_ms: 
     m.planner.ground = Some("remote".into());
     m.planner.verdict_wait_ms = Some(verdict_wait_ms);
     m.telemetry = Some(Telemetry {
+        connect: Vec::new(),
         prefix: Some(prefix.into()),
         listen: vec![format!("tcp/127.0.0.1:{port}")],
         map_rate_hz: Some(20.0),

@@ -17,6 +17,7 @@ fn expected_code(reference: &Reference) -> i32 {
 /// A telemetry section listening on loopback `port`.
 fn telemetry_on(port: u16) -> Telemetry {
     Telemetry {
+        connect: Vec::new(),
         prefix: None,
         listen: vec![format!("tcp/127.0.0.1:{port}")],
         map_rate_hz: None,
