@@ -26,6 +26,13 @@ pub enum Topic {
     Reply,
     /// The queryable answering with a [`crate::wire::CatchUp`].
     State,
+    /// [`crate::wire::FleetMsg`] observations of the vehicle, for the others of its search.
+    FleetObs,
+    /// [`crate::wire::FleetMsg`] claims of the vehicle.
+    FleetClaim,
+    /// The queryable answering with the vehicle's own observations after a sequence
+    /// (`?after=<seq>`): how a vehicle that rejoins catches up.
+    FleetHistory,
 }
 
 impl Topic {
@@ -40,6 +47,10 @@ impl Topic {
         Topic::Reply,
     ];
 
+    /// What the vehicles of one search say to each other (every vehicle subscribes to these
+    /// under `<prefix>/*/`; a ground station may follow them too).
+    pub const FLEET: [Topic; 2] = [Topic::FleetObs, Topic::FleetClaim];
+
     /// The key's last component.
     pub fn name(self) -> &'static str {
         match self {
@@ -52,17 +63,22 @@ impl Topic {
             Topic::Command => "cmd",
             Topic::Reply => "reply",
             Topic::State => "state",
+            Topic::FleetObs => "fleet-obs",
+            Topic::FleetClaim => "fleet-claim",
+            Topic::FleetHistory => "fleet-history",
         }
     }
 
-    /// What zenoh does when the link cannot take a message of this topic now. Poses and
-    /// detections are superseded by the next one and may be dropped (zenoh's default, after
+    /// What zenoh does when the link cannot take a message of this topic now. Poses,
+    /// detections and fleet claims are superseded by the next one and may be dropped (zenoh's default, after
     /// 1 ms); a lost status, alert, map delta, waypoint, command or reply changes what the
     /// ground knows or does, so those wait for the link (up to zenoh's `wait_before_close`).
     /// On a starved 2-core vehicle the 1 ms drop lost the final status and command replies.
     pub fn congestion_control(self) -> zenoh::qos::CongestionControl {
         match self {
-            Topic::Pose | Topic::Detection => zenoh::qos::CongestionControl::Drop,
+            Topic::Pose | Topic::Detection | Topic::FleetClaim => {
+                zenoh::qos::CongestionControl::Drop
+            }
             _ => zenoh::qos::CongestionControl::Block,
         }
     }
@@ -72,6 +88,8 @@ impl Topic {
         Topic::FROM_VEHICLE
             .into_iter()
             .chain([Topic::Command, Topic::State])
+            .chain(Topic::FLEET)
+            .chain([Topic::FleetHistory])
             .find(|t| t.name() == name)
     }
 }

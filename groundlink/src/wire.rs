@@ -580,9 +580,246 @@ pub struct ReplyMsg {
     pub reason: Option<String>,
 }
 
+/// What a [`FleetMsg`] carries.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FleetMsgKind {
+    /// A look with its likelihood ratio.
+    Look,
+    /// A detection the ground team rejected: the cell is ruled out.
+    Rejected,
+    /// The target confirmed: the search is over for the fleet.
+    Confirmed,
+    /// The cells the vehicle plans to photograph next.
+    Claim,
+}
+
+/// One vehicle's word to the others of its search, on `<prefix>/<vehicle>/fleet-obs` (an
+/// observation, kept and answered again by the vehicle's `fleet-history` queryable) or
+/// `<prefix>/<vehicle>/fleet-claim` (its claim): the JSON form of a [`messages::FleetRecord`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FleetMsg {
+    /// The vehicle that made it.
+    pub vehicle: String,
+    /// The search's fingerprint, 16 hex digits (a JSON number cannot hold 64 bits exactly
+    /// in a browser).
+    pub search: String,
+    /// What it carries.
+    pub kind: FleetMsgKind,
+    /// (observation) its place in the vehicle's sequence, from 1.
+    #[serde(default)]
+    pub seq: u64,
+    /// (observation) the cell.
+    #[serde(default)]
+    pub cell: u32,
+    /// (look) the likelihood ratio.
+    #[serde(default)]
+    pub ratio: Option<f64>,
+    /// The sender's mission clock, seconds.
+    pub time_s: f64,
+    /// (claim) the claimed cells.
+    #[serde(default)]
+    pub cells: Vec<u32>,
+}
+
+/// Why a fleet message or record cannot cross between the ground link and the vehicle.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FleetMsgError {
+    /// The vehicle id cannot name a vehicle.
+    #[error(transparent)]
+    Vehicle(#[from] messages::VehicleIdError),
+    /// The search fingerprint is not 16 hex digits.
+    #[error("fleet message from {vehicle}: search {search:?} is not 16 hex digits")]
+    Search {
+        /// The sender.
+        vehicle: String,
+        /// What it gave.
+        search: String,
+    },
+    /// An observation's sequence is 0.
+    #[error("fleet message {vehicle}#0: sequence numbers start at 1")]
+    ZeroSequence {
+        /// The sender.
+        vehicle: String,
+    },
+    /// A look's ratio is missing, not finite or negative.
+    #[error(
+        "fleet message {vehicle}#{seq}: a look needs a finite likelihood ratio ≥ 0, got {ratio:?}"
+    )]
+    Ratio {
+        /// The sender.
+        vehicle: String,
+        /// The observation.
+        seq: u64,
+        /// What it gave.
+        ratio: Option<f64>,
+    },
+    /// A claim holds more cells than a record carries.
+    #[error("fleet claim from {vehicle}: {cells} cells, at most {max}")]
+    ClaimTooLong {
+        /// The sender.
+        vehicle: String,
+        /// Cells given.
+        cells: usize,
+        /// [`messages::MAX_CLAIM_CELLS`].
+        max: usize,
+    },
+    /// The record's kind does not travel between vehicles (a resend request) or is unknown.
+    #[error("fleet record of kind {0} does not travel between vehicles")]
+    Kind(u32),
+}
+
+impl TryFrom<&messages::FleetRecord> for FleetMsg {
+    type Error = FleetMsgError;
+
+    /// The wire form of a record the planner made.
+    fn try_from(r: &messages::FleetRecord) -> Result<FleetMsg, FleetMsgError> {
+        use messages::FleetKind;
+        let kind = match FleetKind::from_raw(r.kind) {
+            Some(FleetKind::Look) => FleetMsgKind::Look,
+            Some(FleetKind::Rejected) => FleetMsgKind::Rejected,
+            Some(FleetKind::Confirmed) => FleetMsgKind::Confirmed,
+            Some(FleetKind::Claim) => FleetMsgKind::Claim,
+            Some(FleetKind::Resend) | None => return Err(FleetMsgError::Kind(r.kind)),
+        };
+        let msg = FleetMsg {
+            vehicle: r.vehicle(),
+            search: format!("{:016x}", r.search),
+            kind,
+            seq: r.sequence,
+            cell: r.cell,
+            ratio: (kind == FleetMsgKind::Look).then_some(r.ratio),
+            time_s: r.time_s,
+            cells: if kind == FleetMsgKind::Claim {
+                r.claim().to_vec()
+            } else {
+                Vec::new()
+            },
+        };
+        msg.record().map(|_| msg)
+    }
+}
+
+impl FleetMsg {
+    /// The search fingerprint as a number.
+    pub fn search_fingerprint(&self) -> Result<u64, FleetMsgError> {
+        let bad = || FleetMsgError::Search {
+            vehicle: self.vehicle.clone(),
+            search: self.search.clone(),
+        };
+        if self.search.len() != 16 {
+            return Err(bad());
+        }
+        u64::from_str_radix(&self.search, 16).map_err(|_| bad())
+    }
+
+    /// The checked record for the planner's `fleet-in` topic: a valid vehicle id and search,
+    /// an observation's sequence from 1, a look's finite ratio ≥ 0, a claim that fits.
+    pub fn record(&self) -> Result<messages::FleetRecord, FleetMsgError> {
+        use messages::FleetKind;
+        messages::validate_vehicle_id(&self.vehicle)?;
+        let search = self.search_fingerprint()?;
+        let vehicle = self.vehicle.clone();
+        let kind = match self.kind {
+            FleetMsgKind::Look => FleetKind::Look,
+            FleetMsgKind::Rejected => FleetKind::Rejected,
+            FleetMsgKind::Confirmed => FleetKind::Confirmed,
+            FleetMsgKind::Claim => FleetKind::Claim,
+        };
+        let mut r = messages::FleetRecord::new(kind, &self.vehicle, search);
+        r.time_s = self.time_s;
+        if kind == FleetKind::Claim {
+            if self.cells.len() > messages::MAX_CLAIM_CELLS {
+                return Err(FleetMsgError::ClaimTooLong {
+                    vehicle,
+                    cells: self.cells.len(),
+                    max: messages::MAX_CLAIM_CELLS,
+                });
+            }
+            r.set_claim(&self.cells);
+            return Ok(r);
+        }
+        if self.seq == 0 {
+            return Err(FleetMsgError::ZeroSequence { vehicle });
+        }
+        r.sequence = self.seq;
+        r.cell = self.cell;
+        if kind == FleetKind::Look {
+            match self.ratio {
+                Some(x) if x.is_finite() && x >= 0.0 => r.ratio = x,
+                ratio => {
+                    return Err(FleetMsgError::Ratio {
+                        vehicle,
+                        seq: self.seq,
+                        ratio,
+                    });
+                }
+            }
+        }
+        Ok(r)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn fleet_records_cross_the_wire_and_back_and_bad_messages_are_named() {
+        use messages::{FleetKind, FleetRecord};
+        let mut look = FleetRecord::new(FleetKind::Look, "uav2", 0xdead_beef_0000_0001);
+        (look.sequence, look.cell, look.ratio, look.time_s) = (7, 42, 0.125, 31.5);
+        let msg = FleetMsg::try_from(&look).expect("a look");
+        assert_eq!(msg.search, "deadbeef00000001");
+        let json = serde_json::to_string(&msg).expect("json");
+        let back: FleetMsg = serde_json::from_str(&json).expect("parsed");
+        assert_eq!(back.record().expect("valid"), look);
+        let mut claim = FleetRecord::new(FleetKind::Claim, "uav3", 5);
+        claim.set_claim(&[3, 4, 5]);
+        let msg = FleetMsg::try_from(&claim).expect("a claim");
+        assert_eq!((msg.cells.as_slice(), msg.ratio), (&[3, 4, 5][..], None));
+        let back = msg.record().expect("valid");
+        assert_eq!(
+            (back.kind, back.vehicle(), back.search, back.claim()),
+            (claim.kind, claim.vehicle(), claim.search, claim.claim())
+        );
+        let resend = FleetRecord::new(FleetKind::Resend, "uav2", 5);
+        assert_eq!(FleetMsg::try_from(&resend), Err(FleetMsgError::Kind(5)));
+        let base = FleetMsg::try_from(&look).expect("a look");
+        type Edit = fn(&mut FleetMsg);
+        let cases: [(Edit, &str); 5] = [
+            (
+                |m| m.search = "xyz".into(),
+                "search \"xyz\" is not 16 hex digits",
+            ),
+            (|m| m.seq = 0, "uav2#0: sequence numbers start at 1"),
+            (
+                |m| m.ratio = Some(f64::INFINITY),
+                "uav2#7: a look needs a finite likelihood ratio",
+            ),
+            (
+                |m| m.vehicle = "a b".into(),
+                "vehicle id \"a b\" is not valid",
+            ),
+            (
+                |m| {
+                    m.kind = FleetMsgKind::Claim;
+                    m.cells = vec![1; 17];
+                },
+                "17 cells, at most 16",
+            ),
+        ];
+        for (edit, want) in cases {
+            let mut m = base.clone();
+            edit(&mut m);
+            let e = m.record().expect_err("refused").to_string();
+            assert!(e.contains(want), "{e}");
+        }
+        let unknown =
+            r#"{"vehicle":"uav2","search":"0000000000000005","kind":"look","time_s":1,"extra":1}"#;
+        assert!(serde_json::from_str::<FleetMsg>(unknown).is_err());
+    }
 
     fn body(kind: CommandKind, look: Option<u64>, cell: Option<u32>, prior: bool) -> CommandBody {
         CommandBody {
