@@ -1,13 +1,15 @@
-//! The ground station's zenoh side: subscribes to every vehicle's topics under a prefix,
+//! The ground station's zenoh side: subscribes to every vehicle's topics under a prefix
+//! (with the fleet messages the vehicles of one search share, `fleet-obs` and `fleet-claim`),
 //! watches the stages' liveliness, asks a vehicle for a catch-up, and sends commands.
-//! Decoded messages come out as [`GroundEvent`]s for [`crate::fleet::Fleet`].
+//! Decoded messages come out as [`GroundEvent`]s for [`crate::fleet::Fleet`]; a message that
+//! cannot be read or is refused comes out as a [`LinkError`] naming its key and the reason.
 
 use crate::fleet::GroundEvent;
 use groundlink::keys::{Parsed, Topic, key, parse};
 use groundlink::session::{SessionError, open_session};
 use groundlink::wire::{
-    AlertMsg, CatchUp, CommandMsg, DetectionMsg, MapDelta, PoseMsg, ReplyMsg, StatusMsg,
-    WaypointMsg,
+    AlertMsg, CatchUp, CommandMsg, DetectionMsg, FleetMsg, FleetMsgError, FleetMsgKind, MapDelta,
+    PoseMsg, ReplyMsg, StatusMsg, WaypointMsg,
 };
 use groundlink::{ZenohError, zenoh_error};
 use mission::TlsConfig;
@@ -42,6 +44,42 @@ pub enum LinkError {
         vehicle: String,
         /// Why.
         reason: String,
+    },
+    /// A fleet message was refused: the picture never sees it.
+    #[error("fleet message on {key} refused: {reason}")]
+    Fleet {
+        /// Its key.
+        key: String,
+        /// Why.
+        reason: FleetRefusal,
+    },
+}
+
+/// Why a fleet message (`fleet-obs`, `fleet-claim`) is refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FleetRefusal {
+    /// Not the JSON of a [`FleetMsg`].
+    #[error("not a fleet message: {0}")]
+    Json(String),
+    /// Its fields are not valid ([`FleetMsg::record`]'s checks: vehicle id, search
+    /// fingerprint, sequence, likelihood ratio, claim length).
+    #[error(transparent)]
+    Invalid(#[from] FleetMsgError),
+    /// It names another vehicle than the key's: a vehicle speaks only in its own tree.
+    #[error("it names vehicle {named:?}, but the key is {key_vehicle:?}'s")]
+    OtherVehicle {
+        /// The vehicle the message names.
+        named: String,
+        /// The vehicle of the key.
+        key_vehicle: String,
+    },
+    /// A claim on `fleet-obs` or an observation on `fleet-claim`.
+    #[error("a {kind} message does not belong on {topic}")]
+    WrongTopic {
+        /// The message's kind, as the wire spells it.
+        kind: &'static str,
+        /// The topic it came on.
+        topic: &'static str,
     },
 }
 
@@ -85,8 +123,47 @@ fn decode<T: DeserializeOwned>(key: &str, payload: &[u8]) -> Result<T, LinkError
     })
 }
 
+/// Reads a fleet message that came on `topic` under `vehicle`'s key: valid, from that
+/// vehicle, and of a kind that belongs on that topic (a claim on `fleet-claim`, an
+/// observation on `fleet-obs`).
+fn decode_fleet(
+    key: &str,
+    vehicle: &str,
+    topic: Topic,
+    payload: &[u8],
+) -> Result<FleetMsg, LinkError> {
+    let refuse = |reason: FleetRefusal| LinkError::Fleet {
+        key: key.to_owned(),
+        reason,
+    };
+    let m: FleetMsg =
+        serde_json::from_slice(payload).map_err(|e| refuse(FleetRefusal::Json(e.to_string())))?;
+    m.record().map_err(|e| refuse(e.into()))?;
+    if m.vehicle != vehicle {
+        return Err(refuse(FleetRefusal::OtherVehicle {
+            named: m.vehicle,
+            key_vehicle: vehicle.to_owned(),
+        }));
+    }
+    let is_claim = m.kind == FleetMsgKind::Claim;
+    if is_claim != (topic == Topic::FleetClaim) {
+        let kind = match m.kind {
+            FleetMsgKind::Look => "look",
+            FleetMsgKind::Rejected => "rejected",
+            FleetMsgKind::Confirmed => "confirmed",
+            FleetMsgKind::Claim => "claim",
+        };
+        return Err(refuse(FleetRefusal::WrongTopic {
+            kind,
+            topic: topic.name(),
+        }));
+    }
+    Ok(m)
+}
+
 impl GroundLink {
-    /// Opens the session and subscribes to every vehicle under the prefix.
+    /// Opens the session and subscribes to every vehicle under the prefix: the topics a
+    /// vehicle publishes for the ground and the fleet messages it shares with its search.
     pub fn open(settings: &GroundSettings) -> Result<GroundLink, LinkError> {
         let session = open_session(
             &settings.mode,
@@ -97,7 +174,7 @@ impl GroundLink {
         )?;
         let (tx, rx) = mpsc::channel();
         let mut subscribers = Vec::new();
-        for topic in Topic::FROM_VEHICLE {
+        for topic in Topic::FROM_VEHICLE.into_iter().chain(Topic::FLEET) {
             let tx = tx.clone();
             let sub = session
                 .declare_subscriber(format!("{}/*/{}", settings.prefix, topic.name()))
@@ -159,7 +236,7 @@ impl GroundLink {
                 stage,
                 alive: !raw.deleted,
             }),
-            Parsed::Topic { topic, .. } => match topic {
+            Parsed::Topic { topic, vehicle } => match topic {
                 Topic::Pose => decode::<PoseMsg>(k, p).map(GroundEvent::Pose),
                 Topic::Status => decode::<StatusMsg>(k, p).map(GroundEvent::Status),
                 Topic::Detection => decode::<DetectionMsg>(k, p).map(GroundEvent::Detection),
@@ -167,7 +244,10 @@ impl GroundLink {
                 Topic::Map => decode::<MapDelta>(k, p).map(GroundEvent::Map),
                 Topic::Waypoint => decode::<WaypointMsg>(k, p).map(GroundEvent::Waypoint),
                 Topic::Reply => decode::<ReplyMsg>(k, p).map(GroundEvent::Reply),
-                Topic::Command | Topic::State => return None,
+                Topic::FleetObs | Topic::FleetClaim => {
+                    decode_fleet(k, &vehicle, topic, p).map(GroundEvent::Fleet)
+                }
+                Topic::Command | Topic::State | Topic::FleetHistory => return None,
             },
         })
     }
@@ -251,5 +331,86 @@ impl CommandSender {
             .wait()
             .map_err(zenoh_error("send a command"))?;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const SEARCH: &str = "00000000deadbeef";
+
+    fn claim(vehicle: &str, cells: &[u32]) -> FleetMsg {
+        FleetMsg {
+            vehicle: vehicle.into(),
+            search: SEARCH.into(),
+            kind: FleetMsgKind::Claim,
+            seq: 0,
+            cell: 0,
+            ratio: None,
+            time_s: 3.0,
+            cells: cells.to_vec(),
+        }
+    }
+
+    fn refusal(key: &str, vehicle: &str, topic: Topic, payload: &[u8]) -> FleetRefusal {
+        match decode_fleet(key, vehicle, topic, payload) {
+            Err(LinkError::Fleet { key: k, reason }) if k == key => reason,
+            other => panic!("{key}: not refused with its key: {other:?}"),
+        }
+    }
+
+    #[test]
+    fn fleet_messages_are_read_only_from_their_own_vehicle_and_topic() {
+        let json = |m: &FleetMsg| serde_json::to_vec(m).expect("json");
+        let good = claim("uav2", &[4, 5]);
+        let read = decode_fleet(
+            "sar/uav2/fleet-claim",
+            "uav2",
+            Topic::FleetClaim,
+            &json(&good),
+        );
+        assert_eq!(read.expect("a good claim"), good);
+        let key = "sar/uav1/fleet-claim";
+        assert_eq!(
+            refusal(key, "uav1", Topic::FleetClaim, &json(&good)),
+            FleetRefusal::OtherVehicle {
+                named: "uav2".into(),
+                key_vehicle: "uav1".into()
+            }
+        );
+        let obs_key = "sar/uav2/fleet-obs";
+        let r = refusal(obs_key, "uav2", Topic::FleetObs, &json(&good));
+        assert_eq!(
+            r.to_string(),
+            "a claim message does not belong on fleet-obs"
+        );
+        let look = FleetMsg {
+            kind: FleetMsgKind::Look,
+            seq: 1,
+            ratio: Some(0.5),
+            cells: vec![],
+            ..good.clone()
+        };
+        let r = refusal(
+            "sar/uav2/fleet-claim",
+            "uav2",
+            Topic::FleetClaim,
+            &json(&look),
+        );
+        assert_eq!(
+            r.to_string(),
+            "a look message does not belong on fleet-claim"
+        );
+        let r = refusal(obs_key, "uav2", Topic::FleetObs, b"{\"vehicle\":");
+        assert!(matches!(r, FleetRefusal::Json(_)), "{r:?}");
+        let long = claim("uav2", &[1; 17]);
+        let r = refusal(
+            "sar/uav2/fleet-claim",
+            "uav2",
+            Topic::FleetClaim,
+            &json(&long),
+        );
+        assert!(r.to_string().contains("17 cells, at most 16"), "{r}");
     }
 }

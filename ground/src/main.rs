@@ -103,6 +103,10 @@ struct Follow {
     /// Hold time per waypoint written into the plans, seconds.
     #[arg(long, default_value_t = 3.0)]
     plan_hover_s: f64,
+    /// A vehicle's claimed cells leave the page once it has been quiet this long, seconds
+    /// (the vehicles' own `fleet.claim_ttl_s`, 60 by default).
+    #[arg(long, default_value_t = ground::fleet::CLAIM_TTL.as_secs_f64())]
+    claim_ttl_s: f64,
 }
 
 #[derive(Subcommand)]
@@ -323,6 +327,10 @@ fn follow(c: &Connection, f: &Follow, refusals: RefusalLog) -> anyhow::Result<()
     let link = GroundLink::open(&s).context("opening zenoh")?;
     let mut station = Fleet::new(&c.name);
     station.link = LinkHealth::new(&s.mode, &s.connect, &s.listen);
+    station.claim_ttl = Duration::try_from_secs_f64(f.claim_ttl_s)
+        .ok()
+        .filter(|d| !d.is_zero())
+        .with_context(|| format!("--claim-ttl-s must be positive, got {}", f.claim_ttl_s))?;
     let fleet = Arc::new(Mutex::new(station));
     let stop = stop_flag()?;
     if let Some(dir) = &f.plan_dir {

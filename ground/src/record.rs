@@ -17,7 +17,8 @@
 //!   each catch-up, and the latest one at the end (Foxglove's Image panel shows it);
 //! - `/<vehicle>/events`: our own JSON schema `sar.GroundEvent` for everything else (status,
 //!   detection, alert without its photo, reply, stage, waypoint, poses without a latitude,
-//!   and catch-ups without their map and photos), for the Raw Messages, Log and Plot panels.
+//!   catch-ups without their map and photos, and the fleet messages the vehicle shares with
+//!   its search: observations and claims), for the Raw Messages, Log and Plot panels.
 //!
 //! `RawImage` rather than `foxglove.Grid`: a `Grid` is only drawn by the 3D panel, placed by a
 //! frame transform that this recording would have to invent; a `RawImage` shows in the Image
@@ -185,7 +186,7 @@ pub const EVENT_SCHEMA: &str = r#"{
     },
     "event": {
       "type": "string",
-      "enum": ["pose", "status", "detection", "alert", "waypoint", "reply", "stage", "catch-up"],
+      "enum": ["pose", "status", "detection", "alert", "waypoint", "reply", "stage", "catch-up", "fleet"],
       "description": "What kind of event"
     },
     "vehicle": { "type": "string", "description": "The vehicle" }

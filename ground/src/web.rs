@@ -9,7 +9,7 @@
 //! | request | answer |
 //! |---|---|
 //! | `GET /` | the page |
-//! | `GET /api/fleet` | the link (peers, refusals) and every vehicle's state (alerts without their photo, with `has_photo`, their `persons`, `seen` (the best person's ground point, or null) and `team` (where to send the team: `seen`, else the cell's centre); `last_heard_unix_ms`) |
+//! | `GET /api/fleet` | the link (peers, refusals), every vehicle's state (alerts without their photo, with `has_photo`, their `persons`, `seen` (the best person's ground point, or null) and `team` (where to send the team: `seen`, else the cell's centre); `last_heard_unix_ms`; `search` (its search's fingerprint, or null), `claim` (`{cells, time_s, heard_unix_ms}` while it stands, else null), `fleet_looks`, `fleet_observations`, `last_observation`), the `searches` (`[{search, vehicles, map_vehicle}]`, `map_vehicle` the one heard most recently with a map: the search's map) and `claim_ttl_s` |
 //! | `GET /api/map/<vehicle>` | `{vehicle, version, cols, rows, max, p}`, `p` row-major, row 0 south |
 //! | `GET /api/palette` | the 256 colours of the heat map, `[[r, g, b], …]` from [`heat_colour`] |
 //! | `GET /api/lattice/<vehicle>` | where the grid lies on the Earth: [`crate::geo::Lattice`] (404 without an origin) |
@@ -18,12 +18,14 @@
 //! | `GET /vendor/leaflet/…` | the vendored Leaflet 1.9.4 (`web/vendor/leaflet/`) |
 //! | `GET /api/alert/<vehicle>/<look>.jpg` | the alert's photo |
 //! | `POST /api/command/<vehicle>` | `{kind, look?, cell?, prior?}` → `{id}`; checked first |
+//! | `POST /api/search/<fingerprint>/command` | `{kind, prior?}` (abort, return-home, new-prior) → `{search, commands: [{vehicle, id}]}`: one command per vehicle of the search still searching; 400 a bad body, fingerprint or a verdict, 404 an unknown search, 409 no vehicle still searching |
 //!
 //! A command is built only through [`Fleet::command`] (so it is pending until the vehicle
-//! answers) and handed to the [`CommandSink`], which the zenoh side provides.
+//! answers; a search's command through [`Fleet::search_command`], one per vehicle) and handed
+//! to the [`CommandSink`], which the zenoh side provides.
 
 use crate::basemap::{Basemap, BasemapInfo};
-use crate::fleet::{Fleet, VehicleState};
+use crate::fleet::{Fleet, SearchCommandError, VehicleState};
 use groundlink::unix_ms;
 use groundlink::wire::{CommandBody, CommandKind, CommandMsg, GroundCommand};
 use serde::Serialize;
@@ -400,7 +402,14 @@ fn route(
             let body = read_body(request)?;
             command(&vehicle, &body, fleet, sink)
         }
-        (_, ["api", "command", _]) => Err(Reply::error(405, "a command is a POST")),
+        (Method::Post, ["api", "search", search, "command"]) => {
+            let search = decode(search)?;
+            let body = read_body(request)?;
+            search_command(&search, &body, fleet, sink)
+        }
+        (_, ["api", "command", _] | ["api", "search", _, "command"]) => {
+            Err(Reply::error(405, "a command is a POST"))
+        }
         (Method::Get, _) => Err(Reply::error(404, format!("nothing at {path}"))),
         _ => Err(Reply::error(
             405,
@@ -533,6 +542,42 @@ fn command(
     Ok(Reply::json(200, &json!({ "id": id })))
 }
 
+/// Checks a command posted for a whole search (its fingerprint, then its form and numbers as
+/// for one vehicle), makes one per vehicle of the search still searching and sends each.
+fn search_command(
+    search: &str,
+    body: &[u8],
+    fleet: &Mutex<Fleet>,
+    sink: &CommandSink,
+) -> Result<Reply, Reply> {
+    let refused = |e: SearchCommandError| {
+        let status = match e {
+            SearchCommandError::BadFingerprint(_) | SearchCommandError::NotFleetWide { .. } => 400,
+            SearchCommandError::UnknownSearch(_) => 404,
+            SearchCommandError::NoVehicles { .. } => 409,
+        };
+        Reply::error(status, e.to_string())
+    };
+    let search = crate::fleet::search_fingerprint(search).map_err(refused)?;
+    let bad = |m: String| Reply::error(400, m);
+    let req: CommandBody =
+        serde_json::from_slice(body).map_err(|e| bad(format!("the body is not a command: {e}")))?;
+    GroundCommand::try_from(&req).map_err(|e| bad(e.to_string()))?;
+    let sent = lock(fleet)
+        .search_command(&search, req.kind, req.prior)
+        .map_err(refused)?;
+    let commands: Vec<Value> = sent
+        .iter()
+        .map(|(vehicle, c)| json!({ "vehicle": vehicle, "id": c.id }))
+        .collect();
+    // Outside the lock, as for one vehicle.
+    for (vehicle, c) in sent {
+        sink(&vehicle, c);
+    }
+    let answer = json!({ "search": search, "commands": commands });
+    Ok(Reply::json(200, &answer))
+}
+
 /// A pending command as the page shows it.
 #[derive(Serialize)]
 struct PendingView {
@@ -543,48 +588,26 @@ struct PendingView {
     issued_unix_ms: u64,
 }
 
-/// The fleet for the page: `{now_unix_ms, link, vehicles: [...]}`, the link its
-/// [`crate::health::LinkHealth`] with `linked` and `line`, each vehicle its serialized
-/// [`VehicleState`] with alerts as a list (oldest first) whose photos are replaced by
-/// `has_photo` and which carry `team` ([`groundlink::wire::AlertMsg::team_point`]), `has_map`,
-/// and its pending commands.
+/// The fleet for the page: `{now_unix_ms, link, vehicles: [...], searches: [...],
+/// claim_ttl_s}`, the link its [`crate::health::LinkHealth`] with `linked` and `line`, each
+/// vehicle its serialized [`VehicleState`] with alerts as a list (oldest first) whose photos
+/// are replaced by `has_photo` and which carry `team`
+/// ([`groundlink::wire::AlertMsg::team_point`]), `has_map`, its pending commands and its
+/// claim while it stands; each search its vehicles and the one whose map is the search's.
 fn fleet_json(fleet: &Fleet) -> Value {
+    let now = unix_ms();
     let vehicles: Vec<Value> = fleet
         .vehicles
         .values()
-        .map(|v| {
-            let mut out = serde_json::to_value(v).unwrap_or_else(|_| json!({}));
-            let alerts: Vec<Value> = v
-                .alerts
-                .values()
-                .map(|a| {
-                    let mut a_json = serde_json::to_value(a).unwrap_or_else(|_| json!({}));
-                    if let Some(o) = a_json.as_object_mut() {
-                        o.remove("jpeg_base64");
-                        o.insert("has_photo".into(), json!(a.jpeg_base64.is_some()));
-                        o.insert("team".into(), json!(a.team_point()));
-                    }
-                    a_json
-                })
-                .collect();
-            let pending: Vec<PendingView> = fleet
-                .pending
-                .values()
-                .filter(|p| p.vehicle == v.vehicle)
-                .map(|p| PendingView {
-                    id: p.command.id,
-                    kind: p.command.kind,
-                    look: p.command.look,
-                    cell: p.command.cell,
-                    issued_unix_ms: p.command.issued_unix_ms,
-                })
-                .collect();
-            if let Some(o) = out.as_object_mut() {
-                o.insert("alerts".into(), json!(alerts));
-                o.insert("has_map".into(), json!(has_map(v)));
-                o.insert("pending".into(), json!(pending));
-            }
-            out
+        .map(|v| vehicle_json(fleet, v, now))
+        .collect();
+    let searches: Vec<Value> = fleet
+        .searches()
+        .into_iter()
+        .map(|(search, members)| {
+            let ids: Vec<&str> = members.iter().map(|v| v.vehicle.as_str()).collect();
+            let map_vehicle = fleet.search_map_vehicle(search).map(|v| &v.vehicle);
+            json!({ "search": search, "vehicles": ids, "map_vehicle": map_vehicle })
         })
         .collect();
     let mut link = serde_json::to_value(&fleet.link).unwrap_or_else(|_| json!({}));
@@ -592,13 +615,51 @@ fn fleet_json(fleet: &Fleet) -> Value {
         o.insert("linked".into(), json!(fleet.link.linked()));
         o.insert("line".into(), json!(fleet.link.line()));
     }
-    json!({ "now_unix_ms": unix_ms(), "link": link, "vehicles": vehicles })
+    json!({
+        "now_unix_ms": now,
+        "link": link,
+        "vehicles": vehicles,
+        "searches": searches,
+        "claim_ttl_s": fleet.claim_ttl.as_secs_f64(),
+    })
 }
 
-fn has_map(v: &VehicleState) -> bool {
-    v.grid
-        .as_ref()
-        .is_some_and(|g| g.cols * g.rows == v.map.len() && !v.map.is_empty())
+/// One vehicle of [`fleet_json`].
+fn vehicle_json(fleet: &Fleet, v: &VehicleState, now_unix_ms: u64) -> Value {
+    let mut out = serde_json::to_value(v).unwrap_or_else(|_| json!({}));
+    let alerts: Vec<Value> = v
+        .alerts
+        .values()
+        .map(|a| {
+            let mut a_json = serde_json::to_value(a).unwrap_or_else(|_| json!({}));
+            if let Some(o) = a_json.as_object_mut() {
+                o.remove("jpeg_base64");
+                o.insert("has_photo".into(), json!(a.jpeg_base64.is_some()));
+                o.insert("team".into(), json!(a.team_point()));
+            }
+            a_json
+        })
+        .collect();
+    let pending: Vec<PendingView> = fleet
+        .pending
+        .values()
+        .filter(|p| p.vehicle == v.vehicle)
+        .map(|p| PendingView {
+            id: p.command.id,
+            kind: p.command.kind,
+            look: p.command.look,
+            cell: p.command.cell,
+            issued_unix_ms: p.command.issued_unix_ms,
+        })
+        .collect();
+    let claim = v.active_claim(now_unix_ms, fleet.claim_ttl);
+    if let Some(o) = out.as_object_mut() {
+        o.insert("alerts".into(), json!(alerts));
+        o.insert("has_map".into(), json!(v.has_map()));
+        o.insert("pending".into(), json!(pending));
+        o.insert("claim".into(), json!(claim));
+    }
+    out
 }
 
 /// The map as JSON: `p` row-major (`row * cols + col`, row 0 south), as `f32`.
@@ -606,7 +667,7 @@ fn map_json(v: &VehicleState) -> Result<Value, Reply> {
     let grid = v
         .grid
         .as_ref()
-        .filter(|_| has_map(v))
+        .filter(|_| v.has_map())
         .ok_or_else(|| Reply::error(404, format!("{} has no map yet", v.vehicle)))?;
     let max = v
         .map

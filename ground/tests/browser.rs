@@ -2,8 +2,11 @@
 //! against the fleet's data in the linear and log colour scales (row 0 south), the scale bar
 //! against the grid's metres as drawn, zoom, the layers and their legend, the basemap from a
 //! small generated MBTiles file, an ended mission, the two-step Confirm and the notice that
-//! follows the vehicle's reply, and the page's layout at 1400 × 900 (its screenshot is
-//! written to `docs/figures/` when `GROUND_FIGURE` names the file).
+//! follows the vehicle's reply, a search flown by two vehicles (each in its colour with its
+//! claimed cells, the fleet map, alerts naming their vehicle, a command to both and their
+//! answers, a claim gone when its vehicle is quiet), and the page's layout at 1400 × 900 (its
+//! screenshot is written to `docs/figures/` when `GROUND_FIGURE` names the file; the fleet
+//! test's when `GROUND_FLEET_FIGURE` does).
 
 mod common;
 
@@ -13,7 +16,8 @@ use ground::basemap::Basemap;
 use ground::fleet::{Fleet, GroundEvent};
 use ground::web::{self, PageOptions, WebServer, heat_colour};
 use groundlink::wire::{
-    AlertState, CommandKind, CommandMsg, GridInfo, MapDelta, MissionState, ReplyMsg, ReplyOutcome,
+    AlertState, CommandKind, CommandMsg, FleetMsg, FleetMsgKind, GridInfo, MapDelta, MissionState,
+    ReplyMsg, ReplyOutcome,
 };
 use headless_chrome::browser::tab::point::Point;
 use image::RgbImage;
@@ -800,4 +804,154 @@ fn the_page_uses_the_window_at_1400_by_900() {
         assert_eq!((img.width(), img.height()), (1400, 900));
         std::fs::write(&path, png).expect("write the figure");
     }
+}
+
+/// The search uav1 flies with uav3 (on uav1's grid) in the fleet test.
+const SEARCH: &str = "00000000000000a1";
+const V3: &str = "uav3";
+
+fn fleet_msg(vehicle: &str, kind: FleetMsgKind, seq: u64, cells: &[u32]) -> GroundEvent {
+    GroundEvent::Fleet(FleetMsg {
+        vehicle: vehicle.into(),
+        search: SEARCH.into(),
+        kind,
+        seq,
+        cell: cells.first().copied().unwrap_or(0),
+        ratio: (kind == FleetMsgKind::Look).then_some(0.2),
+        time_s: seq as f64,
+        cells: if kind == FleetMsgKind::Claim {
+            cells.to_vec()
+        } else {
+            Vec::new()
+        },
+    })
+}
+
+/// The strokes of the claimed cells drawn, sorted.
+fn claim_strokes(page: &Page) -> Value {
+    page.eval("[...document.querySelectorAll('path.claim-cell')].map(p => p.getAttribute('stroke')).sort()")
+        .expect("claimed cells")
+}
+
+#[test]
+fn a_search_shows_each_vehicle_in_its_colour_its_claims_the_fleet_map_and_commands_them_all() {
+    let s = setup();
+    let g1 = grid(V1_COLS, V1_ROWS, V1_CELL_M);
+    {
+        let mut f = s.fleet.lock().expect("fleet");
+        let mut events = vec![
+            GroundEvent::CatchUp(catch_up(V3, g1.clone(), &v1_map(), 2, &["planner"])),
+            GroundEvent::Pose(pose(V3, &g1, 1, 300)),
+            GroundEvent::Status(status(V3, 1, 5.0, 100.0, 0.1)),
+            GroundEvent::Alert(alert(V3, &g1, 1, 300, AlertState::Open, None)),
+            fleet_msg(V1, FleetMsgKind::Claim, 0, &[V1_NEXT, V1_NEXT + 1]),
+            fleet_msg(V3, FleetMsgKind::Claim, 0, &[1, 2]),
+            fleet_msg(V3, FleetMsgKind::Claim, 0, &[301, 302, 303]),
+        ];
+        events.push(fleet_msg(V3, FleetMsgKind::Look, 1, &[300]));
+        for e in &events {
+            f.apply(e).expect("applies");
+        }
+        // uav3 heard last: its map is the search's.
+        let later = f.vehicles[V1].last_heard_unix_ms.map(|t| t + 1_000);
+        f.vehicle_mut(V3).last_heard_unix_ms = later;
+    }
+    let (_chrome, page) = open(&s);
+    page.wait_for(&format!("#fleet-vehicles tr[data-vehicle=\"{V3}\"]"), WAIT)
+        .expect("the search's vehicles listed");
+    // Each vehicle in its colour: uav1 white, uav3 pink; uav3's first claim replaced.
+    page.wait_until(
+        "document.querySelectorAll('path.claim-cell').length === 5",
+        WAIT,
+    )
+    .expect("the claimed cells drawn");
+    let strokes = claim_strokes(&page);
+    assert_eq!(
+        strokes,
+        serde_json::json!(["#ff8fab", "#ff8fab", "#ff8fab", "#ffffff", "#ffffff"])
+    );
+    let n = |layer: &str| {
+        page.eval(&format!("ground.layers.{layer}.getLayers().length"))
+            .expect("n")
+    };
+    assert_eq!(
+        (n("path"), n("drone")),
+        (1.into(), 2.into()),
+        "uav1's path, both drones"
+    );
+    let legend = text(&page, "#legend-fleet");
+    for want in [
+        format!("search {SEARCH}").as_str(),
+        "uav1: path, drone, claimed cells",
+        "uav3: path, drone, claimed cells",
+        "fleet map layer: uav3's, the vehicle heard most recently (each vehicle's map already holds the whole fleet's looks)",
+    ] {
+        assert!(legend.contains(want), "{want} in the legend: {legend}");
+    }
+    let row = text(&page, &format!("#fleet-vehicles tr[data-vehicle=\"{V3}\"]"));
+    assert!(
+        row.contains("1 looks shared · last: look #1, cell 300") && row.contains("claims 3 cells"),
+        "{row}"
+    );
+    // The fleet map layer shows uav3's map.
+    page.eval("[...document.querySelectorAll('.leaflet-control-layers-overlays label')].find(l => l.textContent.trim() === 'Fleet map').querySelector('input').click()")
+        .expect("the fleet map switched on");
+    page.wait_for(
+        "#fleet-heat[data-vehicle=\"uav3\"][data-map-version=\"2\"]",
+        WAIT,
+    )
+    .expect("uav3's map drawn as the fleet's");
+    // Every alert of the search names its vehicle.
+    assert!(text(&page, &format!("#alert-{V3}-1 .info")).starts_with("uav3 · look 1"));
+    assert!(text(&page, &format!("#alert-{V1}-2 .info")).starts_with("uav1 · look 2"));
+    // One command per vehicle of the search, each answer shown.
+    page.click("#fleet-abort").expect("arming");
+    page.click("#fleet-abort").expect("sending");
+    let sent: Vec<(String, CommandMsg)> = (0..2)
+        .map(|_| s.sent.recv_timeout(WAIT).expect("sent"))
+        .collect();
+    let to: Vec<(&str, CommandKind)> = sent.iter().map(|(v, c)| (v.as_str(), c.kind)).collect();
+    assert_eq!(to, [(V1, CommandKind::Abort), (V3, CommandKind::Abort)]);
+    {
+        let mut f = s.fleet.lock().expect("fleet");
+        for ((v, c), (outcome, reason)) in sent.iter().zip([
+            (ReplyOutcome::Applied, None),
+            (ReplyOutcome::Refused, Some("already holding".to_owned())),
+        ]) {
+            let r = ReplyMsg {
+                vehicle: v.clone(),
+                id: c.id,
+                outcome,
+                reason,
+            };
+            f.apply(&GroundEvent::Reply(r)).expect("applies");
+        }
+    }
+    let (id1, id3) = (sent[0].1.id, sent[1].1.id);
+    if let Some(path) = std::env::var_os("GROUND_FLEET_FIGURE") {
+        page.wait_for("#fleet-replies li.refused", WAIT)
+            .expect("answers shown");
+        let png = page.screenshot_png("body").expect("screenshot");
+        std::fs::write(&path, png).expect("write the figure");
+    }
+    page.wait_until(
+        &format!("(t => t.includes('uav1: abort #{id1} applied') && t.includes('uav3: abort #{id3} refused: already holding'))(document.getElementById('fleet-replies').textContent)"),
+        WAIT,
+    )
+    .expect("each vehicle's answer");
+    // uav3 goes quiet: its claim leaves the map.
+    s.fleet
+        .lock()
+        .expect("fleet")
+        .vehicle_mut(V3)
+        .last_heard_unix_ms = Some(groundlink::unix_ms() - 120_000);
+    page.wait_until(
+        "document.querySelectorAll('path.claim-cell').length === 2",
+        WAIT,
+    )
+    .expect("uav3's claim lapsed");
+    assert_eq!(
+        claim_strokes(&page),
+        serde_json::json!(["#ffffff", "#ffffff"])
+    );
 }
