@@ -1,5 +1,6 @@
 //! The end-of-mission report launch prints: how the mission ended, where the target was
-//! confirmed, the course's time and energy, and the detector's and loop's figures.
+//! confirmed (and by which vehicle, when another vehicle of the fleet found it), the course's
+//! time and energy, and the detector's and loop's figures.
 
 use crate::supervise::Outcome;
 use mission::result::MissionResult;
@@ -23,7 +24,14 @@ fn finished(r: &MissionResult, wall_s: f64, simulated: bool) -> String {
     } else {
         "target not found"
     };
-    let _ = writeln!(t, "mission {}: {verdict}", r.vehicle);
+    match r.found_by.as_deref() {
+        Some(by) if by != r.vehicle => {
+            let _ = writeln!(t, "mission {}: {verdict}, found by {by}", r.vehicle);
+        }
+        _ => {
+            let _ = writeln!(t, "mission {}: {verdict}", r.vehicle);
+        }
+    }
     if let (Some(cell), Some((c, row)), Some((x, y))) =
         (r.found_cell, r.found_col_row, r.found_xy_m)
     {
@@ -121,6 +129,7 @@ mod tests {
                 longitude_deg: None,
                 score: 0.93,
             }),
+            found_by: Some("uav1".into()),
             time_s: 1200.0,
             energy_j: 2e5,
             looks: 96,
@@ -163,6 +172,24 @@ mod tests {
         let text = report(&Outcome::Finished(Box::new(right)), 10.0, true);
         assert!(
             text.contains("where: cell 2983") && !text.contains("NOTE"),
+            "{text}"
+        );
+    }
+
+    #[test]
+    fn the_report_names_another_vehicle_that_found_the_target() {
+        let own = confirmed_false_alarm();
+        let text = report(&Outcome::Finished(Box::new(own.clone())), 10.0, true);
+        assert!(text.starts_with("mission uav1: TARGET FOUND\n"), "{text}");
+        assert!(!text.contains("found by"), "{text}");
+        let other = MissionResult {
+            found_by: Some("uav3".into()),
+            found_person: None,
+            ..own
+        };
+        let text = report(&Outcome::Finished(Box::new(other)), 10.0, true);
+        assert!(
+            text.starts_with("mission uav1: TARGET FOUND, found by uav3\n"),
             "{text}"
         );
     }

@@ -175,6 +175,11 @@ pub struct MissionResult {
     /// before it was kept).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub found_person: Option<PersonPoint>,
+    /// The vehicle whose confirmed look ended the search, if found: this one, or in a fleet
+    /// another vehicle of the same search (absent when not found, or in results written
+    /// before fleets).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub found_by: Option<String>,
     /// Mission clock at the end, seconds.
     pub time_s: f64,
     /// Propulsion energy, joules.
@@ -208,5 +213,51 @@ impl MissionResult {
             path: path.to_owned(),
             source,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn found_by(by: Option<&str>) -> MissionResult {
+        MissionResult {
+            vehicle: "uav1".into(),
+            planner: "gain-rate".into(),
+            end: MissionEnd::Found,
+            found: true,
+            target_cell: 4,
+            found_cell: Some(4),
+            found_col_row: Some((1, 1)),
+            found_xy_m: Some((45.0, 30.0)),
+            found_lat_lon: None,
+            found_person: None,
+            found_by: by.map(str::to_owned),
+            time_s: 100.0,
+            energy_j: 1e4,
+            looks: 3,
+            false_alarms: 0,
+            visited: vec![0, 1, 4],
+            final_map: vec![0.25; 4],
+            in_flight: InFlightRates::default(),
+            card_e_d: 0.1,
+            card_e_f: 0.01,
+            timing: LoopTiming::default(),
+        }
+    }
+
+    #[test]
+    fn found_by_round_trips_and_a_result_written_before_it_still_reads() {
+        let other = found_by(Some("uav2"));
+        let text = serde_json::to_string(&other).expect("json");
+        assert!(text.contains("\"found_by\":\"uav2\""), "{text}");
+        assert_eq!(
+            serde_json::from_str::<MissionResult>(&text).expect("reads"),
+            other
+        );
+        let old = serde_json::to_string(&found_by(None)).expect("json");
+        assert!(!old.contains("found_by"), "{old}");
+        let read: MissionResult = serde_json::from_str(&old).expect("an old file reads");
+        assert_eq!(read.found_by, None);
     }
 }

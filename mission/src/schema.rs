@@ -274,7 +274,7 @@ impl PlannerChoice {
 }
 
 /// The planner stage.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PlannerConfig {
     /// Planner: `gain-rate`, `windowing`, `zigzag`, `naive` or `lin-goodrich`.
@@ -310,6 +310,40 @@ pub struct PlannerConfig {
     /// the model card's `planner.check_level`, as `planner operating-point` chose it.
     #[serde(default)]
     pub check_level: Option<f64>,
+    /// East of the area's origin where this vehicle starts, metres (with `start_y_m`; both
+    /// absent: the area's bottom-left cell). Vehicles of a fleet start apart, each over the
+    /// cell holding its own start.
+    #[serde(default)]
+    pub start_x_m: Option<f64>,
+    /// North of the area's origin where this vehicle starts, metres (with `start_x_m`).
+    #[serde(default)]
+    pub start_y_m: Option<f64>,
+}
+
+/// Shown as a derived `Debug` would show it, except that the start keys appear only when
+/// given: the planner's mission fingerprint digests this form, so the journals of missions
+/// written before the keys existed resume.
+impl std::fmt::Debug for PlannerConfig {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let mut d = f.debug_struct("PlannerConfig");
+        d.field("kind", &self.kind)
+            .field("window", &self.window)
+            .field("speed_mps", &self.speed_mps)
+            .field("hover_s", &self.hover_s)
+            .field("false_alarm_delay_s", &self.false_alarm_delay_s)
+            .field("time_limit_s", &self.time_limit_s)
+            .field("energy_budget_j", &self.energy_budget_j)
+            .field("rerequest_ms", &self.rerequest_ms)
+            .field("ground", &self.ground)
+            .field("verdict_wait_ms", &self.verdict_wait_ms)
+            .field("check", &self.check)
+            .field("check_level", &self.check_level);
+        if self.start_x_m.is_some() || self.start_y_m.is_some() {
+            d.field("start_x_m", &self.start_x_m)
+                .field("start_y_m", &self.start_y_m);
+        }
+        d.finish()
+    }
 }
 
 fn default_rerequest() -> u64 {
@@ -855,7 +889,7 @@ impl MissionFile {
         self.world.check(&self.area).map_err(at)?;
         self.camera.check().map_err(at)?;
         self.detector.check().map_err(at)?;
-        self.planner.check().map_err(at)?;
+        self.planner.check(&self.area).map_err(at)?;
         self.check_stages_present().map_err(at)?;
         self.check_ground(path)?;
         self.check_fleet().map_err(at)?;
@@ -1248,7 +1282,7 @@ impl DetectorConfig {
 }
 
 impl PlannerConfig {
-    fn check(&self) -> Result<(), Bad> {
+    fn check(&self, area: &AreaConfig) -> Result<(), Bad> {
         match (self.kind, self.window) {
             (PlannerChoice::Windowing, None) => {
                 return Err(Bad::new(
@@ -1283,6 +1317,38 @@ impl PlannerConfig {
                 "planner.rerequest_ms",
                 format!("must be at least 50 ms, got {}", self.rerequest_ms),
             ));
+        }
+        self.check_start(area)
+    }
+
+    /// The optional start: both keys or neither, inside the area.
+    fn check_start(&self, area: &AreaConfig) -> Result<(), Bad> {
+        let (x, y) = match (self.start_x_m, self.start_y_m) {
+            (None, None) => return Ok(()),
+            (Some(x), Some(y)) => (x, y),
+            (Some(_), None) => {
+                return Err(Bad::new(
+                    "planner.start_y_m",
+                    "is missing: `planner.start_x_m` and `planner.start_y_m` go together",
+                ));
+            }
+            (None, Some(_)) => {
+                return Err(Bad::new(
+                    "planner.start_x_m",
+                    "is missing: `planner.start_x_m` and `planner.start_y_m` go together",
+                ));
+            }
+        };
+        for (key, v, side) in [
+            ("planner.start_x_m", x, area.width_m),
+            ("planner.start_y_m", y, area.height_m),
+        ] {
+            if !(v >= 0.0 && v <= side) {
+                return Err(Bad::new(
+                    key,
+                    format!("must lie in the area, [0, {side}] m, got {v}"),
+                ));
+            }
         }
         Ok(())
     }
@@ -1541,6 +1607,46 @@ mod tests {
             ["camera", "detector", "planner", "telemetry"]
         );
         assert_eq!(m.telemetry.expect("section").prefix, "sar");
+    }
+
+    #[test]
+    fn a_start_needs_both_keys_inside_the_area() {
+        let with = |keys: &str| valid().replace("hover_s = 3.0", &format!("hover_s = 3.0\n{keys}"));
+        let parse = |text: String| MissionFile::parse(&text, Path::new("m.toml"));
+        let m = parse(with("start_x_m = 250.0\nstart_y_m = 20.5")).expect("valid");
+        assert_eq!(
+            (m.planner.start_x_m, m.planner.start_y_m),
+            (Some(250.0), Some(20.5))
+        );
+        assert!(format!("{:?}", m.planner).contains("start_x_m: Some(250.0)"));
+        let m = parse(valid()).expect("valid");
+        assert_eq!((m.planner.start_x_m, m.planner.start_y_m), (None, None));
+        assert!(
+            !format!("{:?}", m.planner).contains("start_x_m"),
+            "the fingerprint's form"
+        );
+        let e = parse(with("start_x_m = 10.0")).unwrap_err();
+        assert!(
+            e.to_string().contains("`planner.start_y_m` is missing"),
+            "{e}"
+        );
+        let e = parse(with("start_y_m = 10.0")).unwrap_err();
+        assert!(
+            e.to_string().contains("`planner.start_x_m` is missing"),
+            "{e}"
+        );
+        let e = parse(with("start_x_m = 301.0\nstart_y_m = 10.0")).unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("`planner.start_x_m` must lie in the area, [0, 300] m, got 301"),
+            "{e}"
+        );
+        let e = parse(with("start_x_m = 10.0\nstart_y_m = nan")).unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("`planner.start_y_m` must lie in the area"),
+            "{e}"
+        );
     }
 
     #[test]

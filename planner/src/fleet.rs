@@ -14,8 +14,11 @@
 //! and applied no second time, which is what keeps "any order" from becoming "any count".
 
 use crate::belief::Belief;
-use messages::{Verdict, validate_vehicle_id};
+use messages::{
+    FleetKind, FleetRecord, MAX_CLAIM_CELLS, Verdict, WIRE_VERSION, validate_vehicle_id,
+};
 use mission::grid::CellId;
+use mission::result::MissionEnd;
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, BTreeSet};
 use thiserror::Error;
@@ -140,7 +143,9 @@ impl Ledger {
         })
     }
 
-    fn check(&self, cells: usize, obs: &Observation) -> Result<(), FleetError> {
+    /// Checks `obs` against a grid of `cells` cells without applying it: a valid vehicle id,
+    /// a sequence from 1, a cell on the grid, a look's ratio finite and ≥ 0.
+    pub fn check(&self, cells: usize, obs: &Observation) -> Result<(), FleetError> {
         validate_vehicle_id(&obs.vehicle)?;
         let (vehicle, seq) = (obs.vehicle.clone(), obs.seq);
         if seq == 0 {
@@ -164,6 +169,25 @@ impl Ledger {
             }
         }
         Ok(())
+    }
+
+    /// Records `obs` as applied without touching a map: the vehicle's own look or verdict,
+    /// whose evidence its mission has already put into the map through its look policy.
+    /// Returns [`Outcome::Repeat`] when its key was recorded before.
+    pub fn note(&mut self, obs: &Observation) -> Outcome {
+        if !self
+            .applied
+            .entry(obs.vehicle.clone())
+            .or_default()
+            .insert(obs.seq)
+        {
+            return Outcome::Repeat;
+        }
+        if obs.evidence == Evidence::Verdict(Verdict::Confirmed) {
+            self.found.get_or_insert((obs.vehicle.clone(), obs.cell));
+            return Outcome::Found;
+        }
+        Outcome::Applied
     }
 
     /// Whether the observation `vehicle`#`seq` has been applied.
@@ -274,6 +298,427 @@ impl Claims {
         cells.sort_unstable();
         cells.dedup();
         cells
+    }
+}
+
+/// What a vehicle needs to fly its part of a fleet's search: its own id, the search it shares
+/// (its id and the fingerprint of its grid and prior, which every record carries) and how long
+/// another vehicle's claim lives after it was last heard.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FleetSpec {
+    /// This vehicle's id.
+    pub vehicle: String,
+    /// The search id of the mission file's `[fleet]`.
+    pub search: String,
+    /// [`mission::MissionFile::search_fingerprint`]: a record of another fingerprint is refused.
+    pub search_fingerprint: u64,
+    /// Seconds of this vehicle's mission clock.
+    pub claim_ttl_s: f64,
+}
+
+/// Another vehicle's claim as the journal keeps it: the cells it plans to photograph next. It
+/// takes effect at the receiving mission's clock when it is applied (journal order), so a
+/// replayed journal rebuilds the same claims and the same decisions.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FleetClaim {
+    /// The claiming vehicle.
+    pub vehicle: String,
+    /// Its cells, at most [`MAX_CLAIM_CELLS`].
+    pub cells: Vec<CellId>,
+}
+
+/// A record of another vehicle, checked and ready to journal.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Incoming {
+    /// An observation not applied before.
+    Observation(Observation),
+    /// Its claim.
+    Claim(FleetClaim),
+}
+
+/// Why a record from the fleet was refused; the mission is unchanged.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum FleetRefused {
+    /// This vehicle's mission has no `[fleet]`.
+    #[error("fleet record {vehicle}#{seq}: this vehicle flies alone (its mission has no [fleet])")]
+    Alone {
+        /// The sender.
+        vehicle: String,
+        /// Its sequence.
+        seq: u64,
+    },
+    /// The kind is not one this planner knows.
+    #[error("fleet record {vehicle}#{seq}: unknown kind {kind}")]
+    UnknownKind {
+        /// The sender.
+        vehicle: String,
+        /// Its sequence.
+        seq: u64,
+        /// The kind's wire value.
+        kind: u32,
+    },
+    /// Another wire version.
+    #[error(
+        "fleet record {vehicle}#{seq}: wire version {version} (this planner reads {WIRE_VERSION})"
+    )]
+    Version {
+        /// The sender.
+        vehicle: String,
+        /// Its sequence.
+        seq: u64,
+        /// The version given.
+        version: u32,
+    },
+    /// A resend request is telemetry's word to its own planner, not the fleet's news.
+    #[error("fleet record {vehicle}#{seq}: a resend request is neither an observation nor a claim")]
+    Resend {
+        /// The sender.
+        vehicle: String,
+        /// Its sequence.
+        seq: u64,
+    },
+    /// The record belongs to another search, or to the same id on another grid or prior.
+    #[error(
+        "fleet record {vehicle}#{seq}: search fingerprint {got:016x}, but this vehicle searches {search:?} ({expected:016x})"
+    )]
+    OtherSearch {
+        /// The sender.
+        vehicle: String,
+        /// Its sequence.
+        seq: u64,
+        /// The fingerprint given.
+        got: u64,
+        /// This vehicle's.
+        expected: u64,
+        /// This vehicle's search id.
+        search: String,
+    },
+    /// The record names this vehicle: its own, come back through the fleet.
+    #[error("fleet record {vehicle}#{seq}: this vehicle's own record")]
+    Own {
+        /// This vehicle.
+        vehicle: String,
+        /// Its sequence.
+        seq: u64,
+    },
+    /// The observation does not fit the map (vehicle id, sequence, cell, ratio).
+    #[error(transparent)]
+    Observation(#[from] FleetError),
+    /// A claim longer than a record holds.
+    #[error("claim of {vehicle}: {len} cells, at most {MAX_CLAIM_CELLS}")]
+    ClaimTooLong {
+        /// The sender.
+        vehicle: String,
+        /// The length given.
+        len: u32,
+    },
+    /// A claimed cell is not on the grid.
+    #[error("claim of {vehicle}: cell {cell} is not on the grid of {cells} cells")]
+    ClaimOffGrid {
+        /// The sender.
+        vehicle: String,
+        /// The cell given.
+        cell: CellId,
+        /// Cells of the grid.
+        cells: usize,
+    },
+    /// This vehicle's mission is over.
+    #[error("fleet record {vehicle}#{seq}: the mission has ended ({end:?})")]
+    Ended {
+        /// The sender.
+        vehicle: String,
+        /// Its sequence.
+        seq: u64,
+        /// How it ended.
+        end: MissionEnd,
+    },
+}
+
+/// One vehicle's part in its fleet, as its online mission keeps it: the ledger of the map's
+/// shared observations, the others' claims, every observation applied (own and others', in
+/// the order applied: a new prior is combined with all of them), its own observations by
+/// sequence (to send, and to send again on request) and its own claim.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FleetState {
+    spec: FleetSpec,
+    ledger: Ledger,
+    claims: Claims,
+    applied: Vec<Observation>,
+    /// Own observation `seq` is at index `seq − 1`.
+    own: Vec<Observation>,
+    /// Own observations handed to the node so far.
+    handed_out: usize,
+    /// The own claim made at the last decision.
+    plan: Vec<CellId>,
+    /// The own claim last handed to the node.
+    claim_handed_out: Option<Vec<CellId>>,
+}
+
+impl FleetState {
+    /// No observation and no claim yet.
+    pub fn new(spec: FleetSpec) -> FleetState {
+        FleetState {
+            claims: Claims::new(spec.claim_ttl_s),
+            spec,
+            ledger: Ledger::new(),
+            applied: Vec::new(),
+            own: Vec::new(),
+            handed_out: 0,
+            plan: Vec::new(),
+            claim_handed_out: None,
+        }
+    }
+
+    /// The set-up.
+    pub fn spec(&self) -> &FleetSpec {
+        &self.spec
+    }
+
+    /// The keys of every observation in the map.
+    pub fn ledger(&self) -> &Ledger {
+        &self.ledger
+    }
+
+    /// The other vehicles' claims.
+    pub fn claims(&self) -> &Claims {
+        &self.claims
+    }
+
+    /// Every observation applied, own and others', in the order applied.
+    pub fn applied(&self) -> &[Observation] {
+        &self.applied
+    }
+
+    /// The cells the others claim at `now_s`, for the planner to leave to them.
+    pub fn claimed(&self, now_s: f64) -> Vec<CellId> {
+        self.claims.active(&self.spec.vehicle, now_s)
+    }
+
+    /// Shares an own observation whose evidence the mission has put into its map: it gets the
+    /// next own sequence number and enters the ledger. Returns whether it confirmed the target.
+    pub fn share(&mut self, cell: CellId, evidence: Evidence) -> Outcome {
+        let obs = Observation {
+            vehicle: self.spec.vehicle.clone(),
+            seq: self.own.len() as u64 + 1,
+            cell,
+            evidence,
+        };
+        let outcome = self.ledger.note(&obs);
+        self.applied.push(obs.clone());
+        self.own.push(obs);
+        outcome
+    }
+
+    /// Checks another vehicle's record against this search and a grid of `cells` cells:
+    /// `Ok(None)` for an observation applied before (a repeat), the record to journal
+    /// otherwise, an error that names what is wrong and where.
+    pub fn incoming(
+        &self,
+        record: &FleetRecord,
+        cells: usize,
+    ) -> Result<Option<Incoming>, FleetRefused> {
+        let (vehicle, seq) = (record.vehicle(), record.sequence);
+        let kind = FleetKind::from_raw(record.kind).ok_or_else(|| FleetRefused::UnknownKind {
+            vehicle: vehicle.clone(),
+            seq,
+            kind: record.kind,
+        })?;
+        let evidence = match kind {
+            FleetKind::Resend => return Err(FleetRefused::Resend { vehicle, seq }),
+            FleetKind::Claim => None,
+            FleetKind::Look => Some(Evidence::Look {
+                ratio: record.ratio,
+            }),
+            FleetKind::Rejected => Some(Evidence::Verdict(Verdict::Rejected)),
+            FleetKind::Confirmed => Some(Evidence::Verdict(Verdict::Confirmed)),
+        };
+        self.check_sender(record, &vehicle)?;
+        let Some(evidence) = evidence else {
+            return Self::claim_of(record, vehicle, cells).map(Some);
+        };
+        let obs = Observation {
+            vehicle,
+            seq,
+            cell: record.cell as CellId,
+            evidence,
+        };
+        self.ledger.check(cells, &obs)?;
+        if self.ledger.contains(&obs.vehicle, obs.seq) {
+            return Ok(None);
+        }
+        Ok(Some(Incoming::Observation(obs)))
+    }
+
+    /// The version, the sender's id (valid, not this vehicle's) and the search.
+    fn check_sender(&self, record: &FleetRecord, vehicle: &str) -> Result<(), FleetRefused> {
+        let (vehicle, seq) = (vehicle.to_owned(), record.sequence);
+        if record.version != WIRE_VERSION {
+            return Err(FleetRefused::Version {
+                vehicle,
+                seq,
+                version: record.version,
+            });
+        }
+        validate_vehicle_id(&vehicle).map_err(FleetError::from)?;
+        if vehicle == self.spec.vehicle {
+            return Err(FleetRefused::Own { vehicle, seq });
+        }
+        if record.search != self.spec.search_fingerprint {
+            return Err(FleetRefused::OtherSearch {
+                vehicle,
+                seq,
+                got: record.search,
+                expected: self.spec.search_fingerprint,
+                search: self.spec.search.clone(),
+            });
+        }
+        Ok(())
+    }
+
+    fn claim_of(
+        record: &FleetRecord,
+        vehicle: String,
+        cells: usize,
+    ) -> Result<Incoming, FleetRefused> {
+        if record.claim_len as usize > MAX_CLAIM_CELLS {
+            return Err(FleetRefused::ClaimTooLong {
+                vehicle,
+                len: record.claim_len,
+            });
+        }
+        let claimed: Vec<CellId> = record.claim().iter().map(|&c| c as CellId).collect();
+        if let Some(&cell) = claimed.iter().find(|&&c| c >= cells) {
+            return Err(FleetRefused::ClaimOffGrid {
+                vehicle,
+                cell,
+                cells,
+            });
+        }
+        Ok(Incoming::Claim(FleetClaim {
+            vehicle,
+            cells: claimed,
+        }))
+    }
+
+    /// Applies another vehicle's observation to `belief` (once: a repeat changes nothing) and
+    /// counts it as hearing its vehicle at `now_s`. Its own observations are refused here:
+    /// they enter through [`FleetState::share`].
+    pub fn apply(
+        &mut self,
+        belief: &mut Belief,
+        obs: &Observation,
+        now_s: f64,
+    ) -> Result<Outcome, FleetRefused> {
+        if obs.vehicle == self.spec.vehicle {
+            return Err(FleetRefused::Own {
+                vehicle: obs.vehicle.clone(),
+                seq: obs.seq,
+            });
+        }
+        let outcome = self.ledger.apply(belief, obs)?;
+        if outcome != Outcome::Repeat {
+            self.applied.push(obs.clone());
+            self.claims.heard(&obs.vehicle, now_s);
+        }
+        Ok(outcome)
+    }
+
+    /// Another vehicle's claim, heard at `now_s`.
+    pub fn apply_claim(&mut self, claim: &FleetClaim, now_s: f64) {
+        self.claims.update(&claim.vehicle, &claim.cells, now_s);
+    }
+
+    /// Multiplies `belief` by every observation applied so far, in the order applied (a new
+    /// prior from the ground keeps the whole fleet's evidence).
+    pub fn apply_all(&self, belief: &mut Belief) {
+        for obs in &self.applied {
+            match obs.evidence {
+                Evidence::Look { ratio } => {
+                    belief.observe_ratio(obs.cell, ratio);
+                }
+                Evidence::Verdict(Verdict::Rejected) => {
+                    belief.reject_false_alarm(obs.cell);
+                }
+                Evidence::Verdict(Verdict::Confirmed) => {}
+            }
+        }
+    }
+
+    /// The own claim of a decision: the planner's plan (`plan`, starting with the chosen
+    /// cell), or the chosen `cell` alone for a planner that keeps none; at most
+    /// [`MAX_CLAIM_CELLS`].
+    pub fn decided(&mut self, plan: &[CellId], cell: CellId) {
+        self.plan.clear();
+        if plan.is_empty() {
+            self.plan.push(cell);
+        } else {
+            self.plan.extend(plan.iter().copied().take(MAX_CLAIM_CELLS));
+        }
+    }
+
+    /// The own claim made at the last decision.
+    pub fn plan(&self) -> &[CellId] {
+        &self.plan
+    }
+
+    /// The own observations not handed out yet, oldest first; they count as handed out now.
+    pub fn take_unsent(&mut self) -> Vec<Observation> {
+        let unsent = self.own[self.handed_out..].to_vec();
+        self.handed_out = self.own.len();
+        unsent
+    }
+
+    /// The own observations from sequence `seq` on (all of them from 0 or 1), for a resend.
+    pub fn own_from(&self, seq: u64) -> &[Observation] {
+        let from = usize::try_from(seq.saturating_sub(1)).unwrap_or(usize::MAX);
+        &self.own[from.min(self.own.len())..]
+    }
+
+    /// Own observations so far (the last own sequence number).
+    pub fn own_count(&self) -> u64 {
+        self.own.len() as u64
+    }
+
+    /// `current` when it differs from the own claim last handed out (which it then becomes).
+    pub fn take_claim(&mut self, current: Vec<CellId>) -> Option<Vec<CellId>> {
+        if self.claim_handed_out.as_ref() == Some(&current) {
+            return None;
+        }
+        self.claim_handed_out = Some(current.clone());
+        Some(current)
+    }
+
+    /// The wire record of own observation `obs`, made at mission time `time_s`.
+    pub fn observation_record(&self, obs: &Observation, time_s: f64) -> FleetRecord {
+        let kind = match obs.evidence {
+            Evidence::Look { .. } => FleetKind::Look,
+            Evidence::Verdict(Verdict::Rejected) => FleetKind::Rejected,
+            Evidence::Verdict(Verdict::Confirmed) => FleetKind::Confirmed,
+        };
+        let mut r = FleetRecord::new(kind, &self.spec.vehicle, self.spec.search_fingerprint);
+        r.sequence = obs.seq;
+        r.time_s = time_s;
+        r.cell = u32::try_from(obs.cell).unwrap_or(u32::MAX);
+        if let Evidence::Look { ratio } = obs.evidence {
+            r.ratio = ratio;
+        }
+        r
+    }
+
+    /// The wire record of the own claim `cells`, made at mission time `time_s`.
+    pub fn claim_record(&self, cells: &[CellId], time_s: f64) -> FleetRecord {
+        let mut r = FleetRecord::new(
+            FleetKind::Claim,
+            &self.spec.vehicle,
+            self.spec.search_fingerprint,
+        );
+        r.time_s = time_s;
+        let wire: Vec<u32> = cells
+            .iter()
+            .map(|&c| u32::try_from(c).unwrap_or(u32::MAX))
+            .collect();
+        r.set_claim(&wire);
+        r
     }
 }
 

@@ -2,6 +2,14 @@
 //! [`LookRecord`], synced to disk before the record takes effect, so that a restarted planner
 //! rebuilds its state by replaying it ([`crate::online::OnlineMission::replay`]).
 //!
+//! In a fleet the journal also holds the other vehicles' observations and claims, as they were
+//! applied: `{"fleet":{"vehicle":"uav2","seq":3,"cell":7,"evidence":{"look":{"ratio":0.25}}}}`
+//! (or `"evidence":{"verdict":"rejected"}` / `"confirmed"`) and
+//! `{"claim":{"vehicle":"uav2","cells":[7,8,9]}}`. A claim takes effect at the mission clock
+//! of its place in the journal, so a replay rebuilds the same decisions. The own observations
+//! are not written: they follow from the own looks and verdicts. A journal written before
+//! fleets has none of these lines and reads as before.
+//!
 //! The first line names the journal format and a fingerprint of the mission it belongs to, so
 //! a journal of another mission is refused instead of replayed. A last line without its
 //! newline is a write cut short by a crash: it was never acknowledged (nothing acted on it), so
@@ -299,6 +307,47 @@ mod tests {
         let line = serde_json::to_string(&look(3)).expect("line");
         assert!(line.contains("\"score\":0.75"), "{line}");
         assert!(!line.contains("person"), "{line}");
+    }
+
+    #[test]
+    fn fleet_records_keep_their_line_format_and_survive_a_reopen() {
+        use crate::fleet::{Evidence, FleetClaim, Observation};
+        let obs = |seq, evidence| {
+            LookRecord::Fleet(Observation {
+                vehicle: "uav2".into(),
+                seq,
+                cell: 7,
+                evidence,
+            })
+        };
+        let seen = obs(3, Evidence::Look { ratio: 0.25 });
+        let rejected = obs(4, Evidence::Verdict(Verdict::Rejected));
+        let claim = LookRecord::Claim(FleetClaim {
+            vehicle: "uav2".into(),
+            cells: vec![7, 8, 9],
+        });
+        for (record, line) in [
+            (
+                &seen,
+                r#"{"fleet":{"vehicle":"uav2","seq":3,"cell":7,"evidence":{"look":{"ratio":0.25}}}}"#,
+            ),
+            (
+                &rejected,
+                r#"{"fleet":{"vehicle":"uav2","seq":4,"cell":7,"evidence":{"verdict":"rejected"}}}"#,
+            ),
+            (&claim, r#"{"claim":{"vehicle":"uav2","cells":[7,8,9]}}"#),
+        ] {
+            assert_eq!(serde_json::to_string(record).expect("line"), line);
+        }
+        let path = temp("fleet");
+        let (mut j, _) = Journal::open(&path, "m1").expect("new");
+        let written = [look(1), seen, claim, rejected];
+        for r in &written {
+            j.append(r).expect("append");
+        }
+        drop(j);
+        let (_, rec) = Journal::open(&path, "m1").expect("reopen");
+        assert_eq!(rec.records, written);
     }
 
     #[test]

@@ -9,7 +9,14 @@
 //! detections' event; when none came within `planner.rerequest_ms` it sends the pending
 //! waypoint again (the camera re-captures the same deterministic frame), so a camera or detector
 //! that died with the look in hand costs one re-request, never a lost or doubled observation.
+//!
+//! In a fleet (`[fleet]`) it also opens `FleetOut` and `FleetIn`: each own observation and
+//! each new own claim goes out as a [`FleetOut`] (telemetry shares it with the other vehicles);
+//! every [`FleetIn`] record is checked, journaled and applied once (a refused one is logged),
+//! and a [`FleetKind::Resend`] from telemetry has the own observations from its sequence on
+//! sent again, [`RESEND_BATCH`] at a time. Alone, no fleet service is opened.
 
+use crate::fleet::FleetSpec;
 use crate::ground_check::{self, Answer, GroundCheck};
 use crate::journal::{Journal, JournalError};
 use crate::online::{
@@ -18,8 +25,8 @@ use crate::online::{
 use crate::setup::{SetupError, VehicleSetup, vehicle_setup};
 use messages::wire::{AlertCode, NO_CELL, ReplyCode, WAYPOINT_MISSION_OVER};
 use messages::{
-    AlertEvent, Command, CommandReply, Detection, MapChange, MissionState, MissionStatus,
-    PlannerCommand, SnapshotHeader, WIRE_VERSION, Waypoint,
+    AlertEvent, Command, CommandReply, Detection, FleetIn, FleetKind, FleetOut, FleetRecord,
+    MapChange, MissionState, MissionStatus, PlannerCommand, SnapshotHeader, WIRE_VERSION, Waypoint,
 };
 use mission::grid::CellId;
 use mission::result::{InFlightRates, LoopTiming, MissionEnd, MissionResult};
@@ -177,6 +184,7 @@ pub fn result(
     let here = mission.found_cell().unwrap_or(mission.current());
     let xy = grid.centre(here);
     let found_person = if found { found_person(records) } else { None };
+    let found_by = found.then(|| mission.found_by().unwrap_or(vehicle).to_owned());
     MissionResult {
         vehicle: vehicle.to_owned(),
         planner: mission.planner_name().to_owned(),
@@ -188,6 +196,7 @@ pub fn result(
         found_xy_m: found.then_some(xy),
         found_lat_lon: if found { grid.to_geo(xy.0, xy.1) } else { None },
         found_person,
+        found_by,
         time_s: mission.clock().time_s,
         energy_j: mission.clock().energy_j,
         looks: mission.looks(),
@@ -250,6 +259,27 @@ pub enum StageExit {
     Stopped,
 }
 
+/// Own observations sent again per [`FleetKind::Resend`] request: telemetry asks again while
+/// it is still behind, and iceoryx2 buffers 16 samples per subscriber.
+pub const RESEND_BATCH: usize = 8;
+
+/// The records answering a resend request from own observation `from` on: at most
+/// [`RESEND_BATCH`] (empty alone).
+pub fn resend_records(mission: &OnlineMission, from: u64) -> Vec<FleetRecord> {
+    mission
+        .own_observations_from(from)
+        .iter()
+        .take(RESEND_BATCH)
+        .filter_map(|obs| mission.observation_record(obs))
+        .collect()
+}
+
+/// The fleet's ports of a vehicle that flies in one.
+struct FleetPorts {
+    outbox: Outbox<FleetOut>,
+    inbox: Inbox<FleetIn>,
+}
+
 /// The ports of the planner stage.
 struct Ports {
     waypoints: Outbox<Waypoint>,
@@ -261,6 +291,7 @@ struct Ports {
     detections: Inbox<Detection>,
     commands: Inbox<Command>,
     heartbeat: HeartbeatSender,
+    fleet: Option<FleetPorts>,
 }
 
 /// The planner stage's state between loop turns: the mission, its journal and the ports.
@@ -278,7 +309,7 @@ impl Stage {
         let cell = self.cell_of(&record);
         let p_before = cell.map(|c| self.mission.belief().p(c));
         self.journal.append(&record)?;
-        self.records.push(record);
+        self.records.push(record.clone());
         self.mission
             .replay(&record)
             .map_err(|source| StageError::Replay {
@@ -318,7 +349,10 @@ impl Stage {
                     .send(alert(AlertCode::Deferred, sequence, cell.unwrap_or(0)))?
             }
             LookRecord::NewPrior { .. } => self.send_snapshot()?,
-            LookRecord::Look { .. } | LookRecord::Stop { .. } => {}
+            LookRecord::Look { .. }
+            | LookRecord::Stop { .. }
+            | LookRecord::Fleet(_)
+            | LookRecord::Claim(_) => {}
         }
         if let (Some(cell), Some(p_before)) = (cell, p_before) {
             let p_after = self.mission.belief().p(cell);
@@ -343,7 +377,72 @@ impl Stage {
             }
         }
         self.ports.statuses.send(status(&self.mission))?;
+        self.share()
+    }
+
+    /// Sends the own observations not sent yet and the own claim when it changed (in a fleet).
+    fn share(&mut self) -> Result<(), StageError> {
+        for obs in self.mission.take_unsent_observations() {
+            self.send_fleet(self.mission.observation_record(&obs))?;
+        }
+        if let Some(cells) = self.mission.take_claim() {
+            self.send_fleet(self.mission.claim_record(&cells))?;
+        }
         Ok(())
+    }
+
+    /// After the journal's replay: the own observations replayed count as sent except the
+    /// last [`RESEND_BATCH`], which go out again (repeats the others recognise), so telemetry
+    /// learns where the sequence stands and asks for any gap; then the own claim.
+    fn share_after_restart(&mut self) -> Result<(), StageError> {
+        let replayed = self.mission.take_unsent_observations();
+        let last = replayed.len().saturating_sub(RESEND_BATCH);
+        for obs in &replayed[last..] {
+            self.send_fleet(self.mission.observation_record(obs))?;
+        }
+        self.share()
+    }
+
+    /// Sends `record` to telemetry on `FleetOut` (nothing alone or without a record).
+    fn send_fleet(&self, record: Option<FleetRecord>) -> Result<(), StageError> {
+        if let (Some(fleet), Some(r)) = (&self.ports.fleet, record) {
+            fleet.outbox.send(FleetOut(r))?;
+        }
+        Ok(())
+    }
+
+    /// Takes the fleet's records that arrived: a resend request is answered, another
+    /// vehicle's record is journaled and applied once, a refused one is logged.
+    fn take_fleet(&mut self) -> Result<(), StageError> {
+        let Some(fleet) = &self.ports.fleet else {
+            return Ok(());
+        };
+        for FleetIn(r) in fleet.inbox.drain()? {
+            if r.kind == FleetKind::Resend as u32 {
+                self.resend(r.sequence)?;
+                continue;
+            }
+            match self.mission.fleet_record(&r) {
+                Ok(Some(record)) => self.apply(record)?,
+                Ok(None) => {}
+                Err(refused) => tracing::warn!("refused fleet record: {refused}"),
+            }
+        }
+        Ok(())
+    }
+
+    /// Sends the own observations from sequence `from` on again (at most [`RESEND_BATCH`]),
+    /// and the own claim.
+    fn resend(&self, from: u64) -> Result<(), StageError> {
+        for r in resend_records(&self.mission, from) {
+            self.send_fleet(Some(r))?;
+        }
+        self.send_claim()
+    }
+
+    /// Sends the own claim as it stands (in a fleet).
+    fn send_claim(&self) -> Result<(), StageError> {
+        self.send_fleet(self.mission.claim_record(&self.mission.claim()))
     }
 
     /// The cell a record is about: the look's (a verdict's look was photographed as the
@@ -355,7 +454,8 @@ impl Stage {
                 let index = usize::try_from(sequence).ok()?.checked_sub(1)?;
                 self.mission.path().get(index).copied()
             }
-            LookRecord::Stop { .. } | LookRecord::NewPrior { .. } => None,
+            LookRecord::Fleet(ref obs) => Some(obs.cell),
+            LookRecord::Stop { .. } | LookRecord::NewPrior { .. } | LookRecord::Claim(_) => None,
         }
     }
 
@@ -384,8 +484,9 @@ impl Stage {
         )
     }
 
-    /// Publishes the map, every open alert and the status again (telemetry (re)joined).
-    fn sync(&self) -> Result<(), TransportError> {
+    /// Publishes the map, every open alert, the status and the own claim again (telemetry
+    /// (re)joined).
+    fn sync(&self) -> Result<(), StageError> {
         self.send_snapshot()?;
         for (look, status) in self.mission.open_alerts() {
             let state = match status {
@@ -401,7 +502,8 @@ impl Stage {
                 reserved: 0,
             })?;
         }
-        self.ports.statuses.send(status(&self.mission))
+        self.ports.statuses.send(status(&self.mission))?;
+        self.send_claim()
     }
 
     /// Takes one ground command: applies it once (journaled), or refuses it; replies.
@@ -438,7 +540,10 @@ fn record_sequence(record: &LookRecord) -> u64 {
         LookRecord::Look { sequence, .. }
         | LookRecord::Verdict { sequence, .. }
         | LookRecord::Deferred { sequence } => sequence,
-        LookRecord::Stop { .. } | LookRecord::NewPrior { .. } => 0,
+        LookRecord::Stop { .. }
+        | LookRecord::NewPrior { .. }
+        | LookRecord::Fleet(_)
+        | LookRecord::Claim(_) => 0,
     }
 }
 
@@ -454,10 +559,12 @@ pub fn run(mission_path: &Path) -> Result<StageExit, StageError> {
         target,
         card,
         fingerprint,
+        fleet,
     } = vehicle_setup(&mission_file)?;
-    let stage = Stage::open(&mission_file, spec, &fingerprint)?;
+    let mut stage = Stage::open(&mission_file, spec, fleet, &fingerprint)?;
     // A telemetry stage already running learns the state of a (re)started planner.
     stage.sync()?;
+    stage.share_after_restart()?;
     let mut flight = Flight {
         stage,
         ground: ground_check::for_mission(&mission_file, target),
@@ -516,6 +623,7 @@ impl StageLoop for Flight {
             for c in stage.ports.commands.drain()? {
                 stage.command(&c)?;
             }
+            stage.take_fleet()?;
             if stage.mission.end().is_some() {
                 let timing = LoopTiming::from_samples(&self.requests.samples);
                 stage.finish(&self.mission_file, self.target, self.card, timing)?;
@@ -616,6 +724,7 @@ impl Stage {
     fn open(
         mission_file: &MissionFile,
         spec: MissionSpec,
+        fleet: Option<FleetSpec>,
         fingerprint: &str,
     ) -> Result<Stage, StageError> {
         let journal_path = mission_file.output.journal();
@@ -627,6 +736,9 @@ impl Stage {
             );
         }
         let mut mission = OnlineMission::new(spec).map_err(SetupError::from)?;
+        if let Some(fleet) = fleet {
+            mission = mission.with_fleet(fleet);
+        }
         for record in &recovered.records {
             mission
                 .replay(record)
@@ -655,6 +767,14 @@ impl Stage {
             // Commands wake the planner through the detections' listener (one shared event).
             commands: link.inbox_unwoken::<Command>()?,
             heartbeat: HeartbeatSender::open(&link)?,
+            fleet: match mission.fleet() {
+                // Fleet records wake the planner through the detections' listener too.
+                Some(_) => Some(FleetPorts {
+                    outbox: link.outbox::<FleetOut>()?,
+                    inbox: link.inbox_unwoken::<FleetIn>()?,
+                }),
+                None => None,
+            },
         };
         Ok(Stage {
             mission,
@@ -866,7 +986,10 @@ mod tests {
             verdict,
             command: None,
         };
-        assert_eq!(found_person(&[look, verdict(Verdict::Rejected)]), None);
+        assert_eq!(
+            found_person(&[look.clone(), verdict(Verdict::Rejected)]),
+            None
+        );
         assert_eq!(
             found_person(&[look, verdict(Verdict::Confirmed)]),
             Some(seen)

@@ -18,15 +18,27 @@
 //!
 //! Every state change is a [`LookRecord`]; replaying the records of a journal on a fresh mission
 //! rebuilds the same state exactly (the planners are deterministic), which is how the planner
-//! stage recovers after a restart.
+//! stage recovers after a restart. The planner is asked for the next look as soon as one may be
+//! planned (at the start, and right after the record that frees the drone), never later, so
+//! that a record that arrives while the drone flies (another vehicle's look, a late verdict)
+//! enters the next decision, not the one already taken, live and in a replay alike.
+//!
+//! **In a fleet** ([`OnlineMission::with_fleet`]) the mission also keeps a
+//! [`FleetState`]: each own look and verdict becomes an own [`Observation`] to share
+//! ([`OnlineMission::take_unsent_observations`]), another vehicle's record is checked
+//! ([`OnlineMission::fleet_record`]), journaled and applied once by its key (a look multiplies
+//! its cell, a rejection rules it out, a confirmation ends this mission too, found by that
+//! vehicle), the others' claims are left to them when the planner decides, and the own claim
+//! is exposed after each decision ([`OnlineMission::take_claim`]).
 
 use crate::belief::{Belief, SensorModel};
 use crate::energy::FlightEnergy;
 use crate::evidence::{LookPolicy, Reading, Step};
+use crate::fleet::{self, FleetClaim, FleetRefused, FleetSpec, FleetState, Incoming, Observation};
 use crate::planners::Kinematics;
 use crate::planners::{Planner, PlannerError, PlannerKind, SearchState};
 use crate::prior::{Gaussian2, MixtureSpec, Prior, PriorError};
-use messages::CommandArea;
+use messages::{CommandArea, FleetRecord};
 pub use messages::{GroundCommand, PriorUpdate, Verdict};
 use mission::grid::{CellId, Grid};
 pub use mission::result::MissionEnd;
@@ -138,7 +150,7 @@ enum Evidence {
 }
 
 /// One entry of a mission's history, in the order applied.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum LookRecord {
     /// The photo of look `sequence` at `cell` was classified: `detected` or not.
@@ -187,6 +199,10 @@ pub enum LookRecord {
         /// The new prior.
         prior: PriorUpdate,
     },
+    /// (fleet) Another vehicle's observation, applied once by its key (vehicle, sequence).
+    Fleet(Observation),
+    /// (fleet) Another vehicle's claim, heard at this mission's clock when applied.
+    Claim(FleetClaim),
 }
 
 impl LookRecord {
@@ -197,7 +213,10 @@ impl LookRecord {
             LookRecord::Stop { command, .. } | LookRecord::NewPrior { command, .. } => {
                 Some(command)
             }
-            LookRecord::Look { .. } | LookRecord::Deferred { .. } => None,
+            LookRecord::Look { .. }
+            | LookRecord::Deferred { .. }
+            | LookRecord::Fleet(_)
+            | LookRecord::Claim(_) => None,
         }
     }
 }
@@ -289,6 +308,14 @@ pub enum ObservationError {
         record: Box<LookRecord>,
         /// Why the prior did not build.
         source: Box<NewPriorError>,
+    },
+    /// A journaled record of the fleet does not apply on this mission.
+    #[error("journal record {record:?}: {source}")]
+    Fleet {
+        /// The record.
+        record: Box<LookRecord>,
+        /// Why it does not apply.
+        source: Box<FleetRefused>,
     },
     /// A journal record does not follow from the state (a journal of another mission, or a
     /// planner that is not deterministic).
@@ -393,6 +420,8 @@ pub struct OnlineMission {
     end: Option<MissionEnd>,
     path: Vec<CellId>,
     undetected: f64,
+    fleet: Option<FleetState>,
+    found_by: Option<String>,
 }
 
 impl OnlineMission {
@@ -401,7 +430,7 @@ impl OnlineMission {
     pub fn new(spec: MissionSpec) -> Result<OnlineMission, PlannerError> {
         let belief = spec.planner.belief(&spec.grid, &spec.prior, spec.sensor)?;
         let planner = spec.planner.build(&spec.grid, &belief, spec.start)?;
-        Ok(OnlineMission {
+        let mut mission = OnlineMission {
             visits: vec![0; spec.grid.len()],
             grid: spec.grid,
             kind: spec.planner,
@@ -424,33 +453,71 @@ impl OnlineMission {
             end: None,
             path: Vec::new(),
             undetected: 1.0,
-        })
+            fleet: None,
+            found_by: None,
+        };
+        mission.decide();
+        Ok(mission)
     }
 
-    /// The look the mission waits for: asks the planner once per look and returns the same
-    /// look until its observation is applied; `None` while a verdict is awaited or once the
-    /// mission has ended.
+    /// The same mission flown as one vehicle of a fleet: it shares its looks and verdicts,
+    /// takes the others' and leaves their claims to them. Call it before any record is
+    /// applied; the first look, already planned, is the first claim.
+    pub fn with_fleet(mut self, spec: FleetSpec) -> OnlineMission {
+        let mut state = FleetState::new(spec);
+        if let Some(look) = self.pending {
+            state.decided(self.planner.plan(), look.cell);
+        }
+        self.fleet = Some(state);
+        self
+    }
+
+    /// The look the mission waits for: the planner is asked once per look and the same look
+    /// is returned until its observation is applied; `None` while a verdict is awaited or once
+    /// the mission has ended.
     pub fn pending(&mut self) -> Option<PlannedLook> {
         if self.end.is_some() || self.awaiting.is_some() {
             return None;
         }
-        if self.pending.is_none() {
-            let cell = self.planner.next_cell(&SearchState {
-                claimed: &[],
-                grid: &self.grid,
-                belief: &self.belief,
-                current: self.current,
-                kinematics: self.params.kinematics,
-            });
-            self.pending = Some(PlannedLook {
-                sequence: self.applied + 1,
-                cell,
-                from: self.current,
-                visit: self.visits[cell],
-                depart_time_s: self.clock.time_s,
-            });
-        }
+        self.decide();
         self.pending
+    }
+
+    /// Asks the planner for the next look when one may be planned and none is: with the
+    /// cells the other vehicles of a fleet claim now left to them, and the planner's plan
+    /// kept as the own claim.
+    fn decide(&mut self) {
+        if self.end.is_some() || self.awaiting.is_some() || self.pending.is_some() {
+            return;
+        }
+        let claimed = self
+            .fleet
+            .as_ref()
+            .map_or_else(Vec::new, |f| f.claimed(self.clock.time_s));
+        let cell = self.planner.next_cell(&SearchState {
+            claimed: &claimed,
+            grid: &self.grid,
+            belief: &self.belief,
+            current: self.current,
+            kinematics: self.params.kinematics,
+        });
+        if let Some(f) = &mut self.fleet {
+            f.decided(self.planner.plan(), cell);
+        }
+        self.pending = Some(PlannedLook {
+            sequence: self.applied + 1,
+            cell,
+            from: self.current,
+            visit: self.visits[cell],
+            depart_time_s: self.clock.time_s,
+        });
+    }
+
+    /// Shares an own observation with the fleet (nothing alone).
+    fn share(&mut self, cell: CellId, evidence: fleet::Evidence) {
+        if let Some(f) = &mut self.fleet {
+            f.share(cell, evidence);
+        }
     }
 
     /// Checks an observation of look `sequence` at `cell` without applying it: `Ok(true)` when
@@ -550,6 +617,8 @@ impl OnlineMission {
                 Evidence::Nothing
             }
         };
+        let (Step::Check { ratio } | Step::Updated { ratio }) = step;
+        self.share(cell, fleet::Evidence::Look { ratio });
         match step {
             Step::Check { ratio } => {
                 if posterior {
@@ -562,6 +631,7 @@ impl OnlineMission {
                 self.undetected *= 1.0 - (1.0 - self.belief.sensor().e_d) * p_before;
                 self.evidence.push((sequence, cell, evidence(ratio)));
                 self.end = self.clock.limit_passed(&self.params);
+                self.decide();
                 Ok(Applied::Updated {
                     p_before,
                     p_after: self.belief.p(cell),
@@ -610,6 +680,7 @@ impl OnlineMission {
         }
         let cell = look.cell;
         let p_before = self.belief.p(cell);
+        self.share(cell, fleet::Evidence::Verdict(verdict));
         match verdict {
             Verdict::Confirmed => {
                 self.end = Some(MissionEnd::Found);
@@ -631,6 +702,7 @@ impl OnlineMission {
                 // A look already asked for stays as planned: the planner is asked once per look.
                 self.belief.reject_false_alarm(cell);
                 self.end = self.clock.limit_passed(&self.params);
+                self.decide();
                 Ok(Applied::Updated {
                     p_before,
                     p_after: self.belief.p(cell),
@@ -660,6 +732,7 @@ impl OnlineMission {
                 .push((sequence, look.cell, Evidence::Unverified));
         }
         self.end = self.clock.limit_passed(&self.params);
+        self.decide();
         Ok(Applied::Updated {
             p_before,
             p_after: self.belief.p(look.cell),
@@ -724,27 +797,39 @@ impl OnlineMission {
     /// Replaces the prior and combines it with every look's evidence so far (each look's
     /// factor of eq. `updateprob`, ruled-out cells at zero), then sets the planner up anew on
     /// the new map from where the drone is. A look already asked for is planned again.
+    ///
+    /// In a fleet the evidence is every observation applied, the own and the others' (and
+    /// the own unverified detections of deferred alerts, which are not shared): vehicles that
+    /// have the same observations and get the same new prior hold the same map.
     fn new_prior(&mut self, update: &PriorUpdate) -> Result<(), NewPriorError> {
         let prior = prior_from_update(update, &self.grid)?;
         let mut belief = self.kind.belief(&self.grid, &prior, self.belief.sensor())?;
+        if let Some(f) = &self.fleet {
+            f.apply_all(&mut belief);
+        }
+        let shared = self.fleet.is_some();
         for &(_, cell, evidence) in &self.evidence {
             match evidence {
+                // This vehicle's alone, in a fleet too.
+                Evidence::Unverified => belief.observe_detection(cell),
+                // In a fleet, among the observations applied above.
+                _ if shared => continue,
                 Evidence::Nothing => belief.observe_nothing(cell),
                 Evidence::Ratio(ratio) => belief.observe_ratio(cell, ratio),
-                Evidence::Unverified => belief.observe_detection(cell),
                 Evidence::RuledOut => belief.reject_false_alarm(cell),
             };
         }
         self.planner = self.kind.build(&self.grid, &belief, self.current)?;
         self.belief = belief;
         self.pending = None;
+        self.decide();
         Ok(())
     }
 
     /// Applies one journal record, checking that it follows from the state.
     pub fn replay(&mut self, record: &LookRecord) -> Result<(), ObservationError> {
         let diverged = |why: String| ObservationError::Diverged {
-            record: Box::new(*record),
+            record: Box::new(record.clone()),
             why,
         };
         match *record {
@@ -797,13 +882,162 @@ impl OnlineMission {
                 }
                 self.new_prior(&prior)
                     .map_err(|source| ObservationError::NewPrior {
-                        record: Box::new(*record),
+                        record: Box::new(record.clone()),
                         source: Box::new(source),
                     })?;
                 self.commands.insert(command);
                 Ok(())
             }
+            LookRecord::Fleet(ref obs) => {
+                self.apply_fleet(obs)
+                    .map_err(|source| ObservationError::Fleet {
+                        record: Box::new(record.clone()),
+                        source: Box::new(source),
+                    })
+            }
+            LookRecord::Claim(ref claim) => {
+                self.apply_claim(claim)
+                    .map_err(|source| ObservationError::Fleet {
+                        record: Box::new(record.clone()),
+                        source: Box::new(source),
+                    })
+            }
         }
+    }
+
+    /// Checks another vehicle's `record` against this mission: `Ok(Some(record))` is the
+    /// journal record that applies it, `Ok(None)` an observation applied before (a resend, a
+    /// catch-up), an error a refusal that names what is wrong and where (vehicle#sequence).
+    /// Nothing changes until the record is applied with [`OnlineMission::replay`].
+    pub fn fleet_record(&self, record: &FleetRecord) -> Result<Option<LookRecord>, FleetRefused> {
+        let Some(fleet) = &self.fleet else {
+            return Err(FleetRefused::Alone {
+                vehicle: record.vehicle(),
+                seq: record.sequence,
+            });
+        };
+        let Some(incoming) = fleet.incoming(record, self.grid.len())? else {
+            return Ok(None);
+        };
+        if let Some(end) = self.end {
+            return Err(FleetRefused::Ended {
+                vehicle: record.vehicle(),
+                seq: record.sequence,
+                end,
+            });
+        }
+        Ok(Some(match incoming {
+            Incoming::Observation(obs) => LookRecord::Fleet(obs),
+            Incoming::Claim(claim) => LookRecord::Claim(claim),
+        }))
+    }
+
+    /// Why a fleet record of `vehicle`#`seq` cannot apply now: alone, or the mission is over.
+    fn fleet_closed(&self, vehicle: &str, seq: u64) -> Option<FleetRefused> {
+        let vehicle = vehicle.to_owned();
+        match (&self.fleet, self.end) {
+            (None, _) => Some(FleetRefused::Alone { vehicle, seq }),
+            (Some(_), Some(end)) => Some(FleetRefused::Ended { vehicle, seq, end }),
+            (Some(_), None) => None,
+        }
+    }
+
+    /// Applies another vehicle's observation (once by its key): a confirmation ends this
+    /// mission too, found at its cell by that vehicle.
+    fn apply_fleet(&mut self, obs: &Observation) -> Result<(), FleetRefused> {
+        if let Some(refused) = self.fleet_closed(&obs.vehicle, obs.seq) {
+            return Err(refused);
+        }
+        let now_s = self.clock.time_s;
+        let Some(fleet) = self.fleet.as_mut() else {
+            return Ok(());
+        };
+        if fleet.apply(&mut self.belief, obs, now_s)? == fleet::Outcome::Found {
+            self.end = Some(MissionEnd::Found);
+            self.found_cell = Some(obs.cell);
+            self.found_by = Some(obs.vehicle.clone());
+        }
+        Ok(())
+    }
+
+    /// Takes another vehicle's claim, heard now on this mission's clock.
+    fn apply_claim(&mut self, claim: &FleetClaim) -> Result<(), FleetRefused> {
+        if let Some(refused) = self.fleet_closed(&claim.vehicle, 0) {
+            return Err(refused);
+        }
+        let (now_s, cells) = (self.clock.time_s, self.grid.len());
+        let Some(fleet) = self.fleet.as_mut() else {
+            return Ok(());
+        };
+        if claim.vehicle == fleet.spec().vehicle {
+            return Err(FleetRefused::Own {
+                vehicle: claim.vehicle.clone(),
+                seq: 0,
+            });
+        }
+        if let Some(&cell) = claim.cells.iter().find(|&&c| c >= cells) {
+            return Err(FleetRefused::ClaimOffGrid {
+                vehicle: claim.vehicle.clone(),
+                cell,
+                cells,
+            });
+        }
+        fleet.apply_claim(claim, now_s);
+        Ok(())
+    }
+
+    /// The fleet state (`None` alone): ledger, claims, every observation applied.
+    pub fn fleet(&self) -> Option<&FleetState> {
+        self.fleet.as_ref()
+    }
+
+    /// The own observations (looks and verdicts) not handed out yet, oldest first, for the
+    /// node to share; empty alone.
+    pub fn take_unsent_observations(&mut self) -> Vec<Observation> {
+        self.fleet
+            .as_mut()
+            .map_or_else(Vec::new, FleetState::take_unsent)
+    }
+
+    /// The own observations from sequence `seq` on, to send again (empty alone).
+    pub fn own_observations_from(&self, seq: u64) -> &[Observation] {
+        self.fleet.as_ref().map_or(&[], |f| f.own_from(seq))
+    }
+
+    /// The own claim now: the planned looks (the pending one first), the held cell while a
+    /// verdict is awaited, nothing once the mission has ended (which releases the cells) or
+    /// alone.
+    pub fn claim(&self) -> Vec<CellId> {
+        match (&self.fleet, self.end, self.awaiting) {
+            (None, _, _) | (Some(_), Some(_), _) => Vec::new(),
+            (Some(_), None, Some(look)) => vec![look.cell],
+            (Some(f), None, None) => f.plan().to_vec(),
+        }
+    }
+
+    /// The own claim when it changed since it was last taken (`None` alone), for the node to
+    /// publish.
+    pub fn take_claim(&mut self) -> Option<Vec<CellId>> {
+        let current = self.claim();
+        self.fleet.as_mut()?.take_claim(current)
+    }
+
+    /// The wire record of own observation `obs` at the mission's clock (`None` alone).
+    pub fn observation_record(&self, obs: &Observation) -> Option<FleetRecord> {
+        let f = self.fleet.as_ref()?;
+        Some(f.observation_record(obs, self.clock.time_s))
+    }
+
+    /// The wire record of the own claim `cells` at the mission's clock (`None` alone).
+    pub fn claim_record(&self, cells: &[CellId]) -> Option<FleetRecord> {
+        let f = self.fleet.as_ref()?;
+        Some(f.claim_record(cells, self.clock.time_s))
+    }
+
+    /// The other vehicle whose confirmed look ended this mission (`None` when this vehicle
+    /// found the target, or not found).
+    pub fn found_by(&self) -> Option<&str> {
+        self.found_by.as_deref()
     }
 
     /// Alerts the ground has not answered, oldest first: deferred ones, then the open check.

@@ -1,19 +1,21 @@
 //! From a mission file ([`mission::MissionFile`]) to what the planner flies: the
 //! grid, the prior, the planner, the sensor model the model card gives, the mission's limits,
-//! and the simulated world's target cell. Used by the planner stage, by `launch` to refuse a
+//! the simulated world's target cell, the start cell and, for a fleet, the search the vehicle
+//! shares. Used by the planner stage, by `launch` to refuse a
 //! mission that cannot fly before anything starts, and by tests that fly the same mission in
 //! one process.
 
 use crate::belief::{SensorError, SensorModel};
 use crate::energy::{FlightEnergy, PowerModel};
 use crate::evidence::{CardEvidence, EvidenceError, LookPolicy};
+use crate::fleet::FleetSpec;
 use crate::online::MissionParams;
 use crate::online::MissionSpec;
 use crate::planners::{Kinematics, PlannerKind};
 use crate::prior::{Gaussian2, MixtureSpec, Prior, PriorError};
 use mission::grid::{CellId, Grid, GridError, start_cell};
 use mission::mix64;
-use mission::{CheckPolicy, MissionFile, PlannerChoice, PriorConfig};
+use mission::{CheckPolicy, MissionError, MissionFile, PlannerChoice, PriorConfig};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
@@ -48,6 +50,9 @@ pub enum SetupError {
     /// The check policy cannot be set up from the card (no score histograms, no check level).
     #[error(transparent)]
     Evidence(#[from] EvidenceError),
+    /// The fleet's search fingerprint cannot be made (an unreadable raster prior).
+    #[error("fleet: {0}")]
+    Fleet(#[from] MissionError),
 }
 
 /// The operating point a model card gives the planner (its `planner` object).
@@ -157,6 +162,64 @@ pub struct VehicleSetup {
     pub card: CardRates,
     /// A digest of everything that decides the mission's course, naming its journal.
     pub fingerprint: String,
+    /// The fleet this vehicle flies with (`[fleet]`), `None` alone: its id, the search id,
+    /// the search's fingerprint and the claim time to live, for
+    /// [`crate::online::OnlineMission::with_fleet`].
+    pub fleet: Option<FleetSpec>,
+}
+
+/// The cell the vehicle starts over: the one holding `planner.start_x_m`, `start_y_m` when
+/// given (the mission file checked that they lie in the area), else the area's bottom-left
+/// cell ([`start_cell`]).
+pub fn start_of(mission: &MissionFile, grid: &Grid) -> CellId {
+    match (mission.planner.start_x_m, mission.planner.start_y_m) {
+        (Some(x), Some(y)) => grid.cell_at(x, y),
+        _ => start_cell(grid),
+    }
+}
+
+/// The fleet the mission names, `None` alone.
+pub fn fleet_spec(mission: &MissionFile) -> Result<Option<FleetSpec>, SetupError> {
+    let (Some(fleet), Some(search_fingerprint)) = (&mission.fleet, mission.search_fingerprint()?)
+    else {
+        return Ok(None);
+    };
+    Ok(Some(FleetSpec {
+        vehicle: mission.vehicle.clone(),
+        search: fleet.search.clone(),
+        search_fingerprint,
+        claim_ttl_s: fleet.claim_ttl_s,
+    }))
+}
+
+/// The digest of everything that decides the mission's course, named after the vehicle and
+/// its planner: the journal's fingerprint.
+fn fingerprint(
+    mission: &MissionFile,
+    sensor: &SensorModel,
+    policy: &LookPolicy,
+    fleet: Option<&FleetSpec>,
+) -> String {
+    let mut digest = format!(
+        "{:?}|{:?}|{:?}|{:?}|{:?}|{:?}",
+        mission.vehicle, mission.area, mission.prior, mission.planner, mission.world, sensor
+    );
+    // The paper's policy keeps the digest it always had, so its journals resume; so does a
+    // vehicle that flies alone.
+    if *policy != LookPolicy::EveryPositive {
+        digest += &format!("|{policy:?}");
+    }
+    if let Some(f) = fleet {
+        digest += &format!("|{f:?}");
+    }
+    let hash = digest
+        .bytes()
+        .fold(0x5EED_u64, |h, b| mix64(h ^ u64::from(b)));
+    format!(
+        "{}-{}-{hash:016x}",
+        mission.vehicle,
+        planner_kind(mission).name()
+    )
 }
 
 /// Builds the mission's set-up; fails with the reason when it cannot fly.
@@ -172,19 +235,9 @@ pub fn vehicle_setup(mission: &MissionFile) -> Result<VehicleSetup, SetupError> 
     let planner = planner_kind(mission);
     planner.validate(&grid)?;
     let policy = look_policy(mission)?;
-    let mut digest = format!(
-        "{:?}|{:?}|{:?}|{:?}|{:?}|{:?}",
-        mission.vehicle, mission.area, mission.prior, mission.planner, mission.world, sensor
-    );
-    // The paper's policy keeps the digest it always had, so its journals resume.
-    if policy != LookPolicy::EveryPositive {
-        digest += &format!("|{policy:?}");
-    }
-    let hash = digest
-        .bytes()
-        .fold(0x5EED_u64, |h, b| mix64(h ^ u64::from(b)));
-    let fingerprint = format!("{}-{}-{hash:016x}", mission.vehicle, planner.name());
-    let start = start_cell(&grid);
+    let fleet = fleet_spec(mission)?;
+    let fingerprint = fingerprint(mission, &sensor, &policy, fleet.as_ref());
+    let start = start_of(mission, &grid);
     Ok(VehicleSetup {
         spec: MissionSpec {
             grid,
@@ -198,6 +251,7 @@ pub fn vehicle_setup(mission: &MissionFile) -> Result<VehicleSetup, SetupError> 
         target,
         card,
         fingerprint,
+        fleet,
     })
 }
 
@@ -205,6 +259,7 @@ pub fn vehicle_setup(mission: &MissionFile) -> Result<VehicleSetup, SetupError> 
 mod tests {
     use super::*;
     use testkit::TempDir;
+    use testkit::mission::{Fleet, Mission, Stage, Telemetry};
 
     const BINARY_CARD: &str =
         r#"{"name": "b", "planner": {"e_d": 0.2, "e_f": 0.05, "threshold": 0.5}}"#;
@@ -215,17 +270,90 @@ mod tests {
 
     /// The small test mission with the check policy `check` over a card of `card_json`.
     fn mission(dir: &TempDir, card_json: &str, check: &str, level: Option<f64>) -> MissionFile {
+        mission_with(dir, card_json, |m| {
+            m.planner.check = Some(check.into());
+            m.planner.check_level = level;
+        })
+    }
+
+    /// The small test mission over a card of `card_json`, as `edit` changes it.
+    fn mission_with(
+        dir: &TempDir,
+        card_json: &str,
+        edit: impl FnOnce(&mut Mission),
+    ) -> MissionFile {
         std::fs::write(dir.join("m.json"), card_json).expect("card");
         std::fs::write(dir.join("m.onnx"), b"").expect("model file");
         for folder in ["target", "empty"] {
             std::fs::create_dir_all(dir.join(folder)).expect("frame folder");
         }
-        let mut m = testkit::mission::Mission::new("uav1");
-        m.planner.check = Some(check.into());
-        m.planner.check_level = level;
+        let mut m = Mission::new("uav1");
+        edit(&mut m);
         let path = dir.join("mission.toml");
         m.write(&path).expect("mission file");
         MissionFile::load(&path).expect("a valid mission")
+    }
+
+    /// `m` as one vehicle of search `search`, with the telemetry stage a fleet needs.
+    fn in_fleet(m: &mut Mission, search: &str) {
+        m.fleet = Some(Fleet {
+            search: search.into(),
+            claim_ttl_s: Some(25.0),
+        });
+        m.telemetry = Some(Telemetry {
+            prefix: None,
+            listen: vec!["tcp/127.0.0.1:7447".into()],
+            connect: Vec::new(),
+            map_rate_hz: None,
+            tls: None,
+        });
+        m.set_stage(Stage::new("telemetry", "telemetry-stage"));
+    }
+
+    #[test]
+    fn a_vehicle_alone_without_a_start_keeps_the_fingerprint_its_journals_have() {
+        let dir = TempDir::new("setup-fingerprint");
+        let setup = vehicle_setup(&mission_with(&dir, BINARY_CARD, |_| {})).expect("flies");
+        // The fingerprint of this mission before the start keys and fleets existed.
+        assert_eq!(setup.fingerprint, "uav1-gain-rate-5f2103a2539020fc");
+        assert_eq!(setup.spec.start, start_cell(&setup.spec.grid));
+        assert_eq!(setup.fleet, None);
+    }
+
+    #[test]
+    fn a_vehicle_starts_over_the_cell_of_its_start_keys() {
+        let dir = TempDir::new("setup-start");
+        let alone = vehicle_setup(&mission_with(&dir, BINARY_CARD, |_| {})).expect("flies");
+        let m = mission_with(&dir, BINARY_CARD, |m| {
+            m.planner.start = Some((250.0, 150.0))
+        });
+        let setup = vehicle_setup(&m).expect("flies");
+        let grid = &setup.spec.grid;
+        assert_eq!(setup.spec.start, grid.cell_at(250.0, 150.0));
+        assert_ne!(setup.spec.start, start_cell(grid));
+        assert_ne!(
+            setup.fingerprint, alone.fingerprint,
+            "the start decides the course"
+        );
+    }
+
+    #[test]
+    fn a_fleet_mission_carries_its_search_and_the_claims_time_to_live() {
+        let dir = TempDir::new("setup-fleet");
+        let m = mission_with(&dir, BINARY_CARD, |m| in_fleet(m, "valley"));
+        let setup = vehicle_setup(&m).expect("flies");
+        let fleet = setup.fleet.expect("a fleet");
+        assert_eq!(
+            fleet,
+            FleetSpec {
+                vehicle: "uav1".into(),
+                search: "valley".into(),
+                search_fingerprint: m.search_fingerprint().expect("readable").expect("a fleet"),
+                claim_ttl_s: 25.0,
+            }
+        );
+        let alone = vehicle_setup(&mission_with(&dir, BINARY_CARD, |_| {})).expect("flies");
+        assert_ne!(setup.fingerprint, alone.fingerprint);
     }
 
     #[test]

@@ -159,6 +159,8 @@ pub struct Planner {
     pub check: Option<String>,
     /// `check_level`, when given.
     pub check_level: Option<f64>,
+    /// `start_x_m` and `start_y_m`: where the vehicle starts, when given.
+    pub start: Option<(f64, f64)>,
 }
 
 /// The `[telemetry]` table.
@@ -394,6 +396,10 @@ impl Mission {
         if let Some(level) = p.check_level {
             line(&mut t, "check_level", &float(level));
         }
+        if let Some((x, y)) = p.start {
+            line(&mut t, "start_x_m", &float(x));
+            line(&mut t, "start_y_m", &float(y));
+        }
         t.push_str("[output]\n");
         line(&mut t, "dir", &path_string(&self.output_dir));
         if let Some(tm) = &self.telemetry {
@@ -563,6 +569,7 @@ impl Planner {
             verdict_wait_ms: None,
             check: None,
             check_level: None,
+            start: None,
         }
     }
 }
