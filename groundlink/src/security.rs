@@ -452,6 +452,17 @@ mod tests {
     }
 
     #[test]
+    fn the_shipped_fleet_example_acl_is_accepted() {
+        let f = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/access_control_fleet.json5");
+        let mut c = zenoh::Config::default();
+        apply_access_control(&mut c, &f).expect("shipped fleet ACL");
+        let subjects = c.get_json("access_control/subjects").expect("subjects");
+        for cn in ["uav1", "uav2", "uav3", "ground-station"] {
+            assert!(subjects.contains(&format!("\"{cn}\"")), "{subjects}");
+        }
+    }
+
+    #[test]
     fn bad_acl_files_are_refused_with_their_name() {
         let cases: [(&str, String); 6] = [
             ("syntax.json5", "{ enabled: true, rules: [ ".into()),

@@ -8,10 +8,14 @@
 //! looks. zenoh's callbacks run on zenoh's threads and only push into channels; every
 //! iceoryx2 port stays on the stage's own thread.
 
+mod fleet;
+
 use crate::bridge::{
     AlertBook, BridgeError, CellPlace, CommandBounds, FrameStore, MapMirror, StoreLimits,
     check_command, jpeg_with_boxes, photo_boxes,
 };
+use crate::own_log::OwnLogError;
+use fleet::FleetNode;
 use groundlink::keys::{Topic, alive_key, key};
 use groundlink::session::{SessionError, open_session};
 use groundlink::{ZenohError, unix_ms, zenoh_error};
@@ -67,6 +71,9 @@ pub enum StageError {
     /// The alert store failed.
     #[error(transparent)]
     Bridge(#[from] BridgeError),
+    /// The fleet's own log failed.
+    #[error(transparent)]
+    OwnLog(#[from] OwnLogError),
 }
 
 impl StageError {
@@ -80,7 +87,10 @@ impl StageError {
             | StageError::Grid(_)
             | StageError::Session(_)
             | StageError::Bridge(BridgeError::NoSpace { .. }) => true,
-            StageError::Transport(_) | StageError::Zenoh(_) | StageError::Bridge(_) => false,
+            StageError::Transport(_)
+            | StageError::Zenoh(_)
+            | StageError::Bridge(_)
+            | StageError::OwnLog(_) => false,
         }
     }
 }
@@ -155,6 +165,12 @@ const RESEND_EVERY: Duration = Duration::from_millis(500);
 
 /// How long one sleep on the planner's output event lasts at most.
 const WAIT: Duration = Duration::from_millis(50);
+/// The same with a fleet: the other vehicles' records arrive on zenoh's threads, which
+/// cannot wake an iceoryx2 listener, so the loop looks at them at least this often (a turn
+/// with nothing to do costs about 0.1 ms). iceoryx2's timed wait rounds up to kernel ticks
+/// (4 ms at `CONFIG_HZ=250`): this bound sleeps 12–16 ms, and a shorter one gained under a
+/// millisecond of the 8 ms median a peer's look takes to reach the planner.
+const FLEET_WAIT: Duration = Duration::from_millis(10);
 
 /// Runs the telemetry stage for the mission file at `mission_path` until asked to stop.
 pub fn run(mission_path: &Path) -> Result<(), StageError> {
@@ -165,7 +181,7 @@ pub fn run(mission_path: &Path) -> Result<(), StageError> {
     let stop = stop_flag()?;
     let link = Link::open(&mission.vehicle, "telemetry")?;
     let session = open_session(
-        "peer",
+        session_mode(&cfg),
         &cfg.listen,
         &cfg.connect,
         cfg.tls.as_ref(),
@@ -174,6 +190,18 @@ pub fn run(mission_path: &Path) -> Result<(), StageError> {
     let mut stage = Telemetry::open(&mission, &cfg, &link, session)?;
     run_loop(&mut stage, &stop)?;
     Ok(())
+}
+
+/// The zenoh mode of the vehicle's session: a peer, unless it listens nowhere and only
+/// connects (to a router, `ground router`): then a client, because a zenoh router does not
+/// route between peers (its peers are expected to reach each other directly, which gossip,
+/// off here, would arrange), so two vehicles' peers behind one router would never meet.
+pub fn session_mode(cfg: &TelemetryConfig) -> &'static str {
+    if cfg.listen.is_empty() && !cfg.connect.is_empty() {
+        "client"
+    } else {
+        "peer"
+    }
 }
 
 /// The vehicle's iceoryx2 ports: what telemetry reads, and the command port it writes.
@@ -281,6 +309,8 @@ struct Telemetry {
     have_snapshot: bool,
     searched: f64,
     heartbeat: HeartbeatSender,
+    /// The fleet's side, when the mission has `[fleet]`.
+    fleet: Option<FleetNode>,
     _queryable: Queryable<()>,
     _commands_in: Subscriber<()>,
 }
@@ -341,6 +371,7 @@ impl Telemetry {
             ttl_ms: (cfg.command_ttl_s * 1000.0) as u64,
         };
         let map_every = Duration::from_secs_f64(1.0 / cfg.map_rate_hz);
+        let fleet = FleetNode::open(mission, &cfg.prefix, grid.len() as u32, link, &session)?;
         Ok(Telemetry {
             vehicle,
             prefix: cfg.prefix.clone(),
@@ -365,6 +396,7 @@ impl Telemetry {
             have_snapshot: false,
             searched: 0.0,
             heartbeat: HeartbeatSender::open(link)?,
+            fleet,
             _queryable: queryable,
             _commands_in: commands_in,
         })
@@ -390,6 +422,9 @@ impl Telemetry {
         self.take_replies()?;
         self.take_commands()?;
         self.resend_commands()?;
+        if let Some(fleet) = self.fleet.as_mut() {
+            fleet.turn()?;
+        }
         self.publish_map(stopping);
         self.update_liveliness()?;
         Ok(())
@@ -728,7 +763,11 @@ impl StageLoop for Telemetry {
     }
 
     fn timeout(&self) -> Duration {
-        WAIT
+        if self.fleet.is_some() {
+            FLEET_WAIT
+        } else {
+            WAIT
+        }
     }
 
     fn heartbeat(&mut self) -> Option<&mut HeartbeatSender> {
