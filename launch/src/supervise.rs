@@ -174,9 +174,10 @@ fn set_aside_ended_mission(mission: &MissionFile) -> Result<(), LaunchError> {
     if journal.exists() {
         std::fs::remove_file(&journal).map_err(output(&journal))?;
     }
-    let alerts = mission.output.alerts();
-    if alerts.exists() {
-        std::fs::remove_dir_all(&alerts).map_err(output(&alerts))?;
+    for dir in [mission.output.alerts(), mission.output.fleet()] {
+        if dir.exists() {
+            std::fs::remove_dir_all(&dir).map_err(output(&dir))?;
+        }
     }
     eprintln!(
         "[launch] the mission in {} had ended: flying it anew (last result kept as {})",

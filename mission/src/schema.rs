@@ -702,6 +702,11 @@ impl OutputConfig {
         self.dir.join("alerts")
     }
 
+    /// Where telemetry keeps this vehicle's own shared observations (a fleet's history).
+    pub fn fleet(&self) -> PathBuf {
+        self.dir.join("fleet")
+    }
+
     /// The mission result written by the planner when the mission ends.
     pub fn result(&self) -> PathBuf {
         self.dir.join("result.json")

@@ -3,6 +3,7 @@
 //! runs `launch` on it, finds and kills stage processes, and checks that nothing is left
 //! behind. Every wait is bounded in time.
 
+pub mod fleet;
 pub mod ground_team;
 
 use messages::FrameRef;

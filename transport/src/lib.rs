@@ -115,6 +115,8 @@ pub trait Message: Debug + Copy + ZeroCopySend + 'static {
     const EVENT: &'static str = Self::TOPIC;
     /// Most senders on the topic at once.
     const PUBLISHERS: usize = MAX_PUBLISHERS;
+    /// Messages a receiver holds before the oldest is overwritten (safe overflow).
+    const BUFFER: usize = MESSAGE_BUFFER;
 }
 
 /// The event that wakes the planner: detections and ground commands.
@@ -156,11 +158,18 @@ impl Message for AutopilotState {
 impl Message for FleetOut {
     const TOPIC: &'static str = "fleet-out";
     const EVENT: &'static str = PLANNER_OUTPUT_EVENT;
+    const BUFFER: usize = FLEET_BUFFER;
 }
 impl Message for FleetIn {
     const TOPIC: &'static str = "fleet-in";
     const EVENT: &'static str = PLANNER_WAKE_EVENT;
+    const BUFFER: usize = FLEET_BUFFER;
 }
+
+/// Fleet records a receiver holds: a catch-up after a partition hands the planner hundreds of
+/// records in a burst, and the planner journals each (an fsync) before it takes the next, so
+/// the 16 of the other topics would overwrite records it had not read yet.
+pub const FLEET_BUFFER: usize = 512;
 impl Message for Heartbeat {
     const TOPIC: &'static str = "heartbeat";
     const PUBLISHERS: usize = HEARTBEAT_PUBLISHERS;
@@ -300,7 +309,7 @@ impl Link {
             .publish_subscribe::<T>()
             .max_publishers(T::PUBLISHERS)
             .max_subscribers(MAX_SUBSCRIBERS)
-            .subscriber_max_buffer_size(MESSAGE_BUFFER)
+            .subscriber_max_buffer_size(T::BUFFER)
             .subscriber_max_borrowed_samples(2)
             .history_size(0)
             .enable_safe_overflow(true)

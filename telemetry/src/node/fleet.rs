@@ -43,9 +43,6 @@ use zenoh::sample::{Locality, SampleKind};
 
 /// How long a catch-up query waits for its replies.
 const QUERY_TIMEOUT: Duration = Duration::from_secs(5);
-/// The folder of the own log inside the output folder.
-pub const FLEET_DIR: &str = "fleet";
-
 /// What zenoh's callbacks hand to the stage's thread.
 enum FleetEvent {
     /// A message on a fleet key.
@@ -114,7 +111,7 @@ impl FleetNode {
             return Ok(None);
         };
         let vehicle = mission.vehicle.clone();
-        let dir = mission.output.dir.join(FLEET_DIR);
+        let dir = mission.output.fleet();
         let (log, loaded) = OwnLog::open(&dir, &vehicle, search)?;
         report_loaded(&log, &loaded, search);
         let (events_tx, events) = mpsc::channel();
