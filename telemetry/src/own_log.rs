@@ -317,16 +317,17 @@ fn parse_lines(
     (msgs, false)
 }
 
-/// Whether `a` and `b` are the same observation: kind, sequence and cell equal, time and
-/// ratio equal to within a rounding of their decimal form (the planner re-sends from its
-/// journal's JSON).
+/// Whether `a` and `b` are the same observation: kind, sequence and cell equal, the ratio
+/// equal to within a rounding of its decimal form (the planner re-sends from its journal's
+/// JSON). The time is not compared: a resent record carries the planner's clock when it was
+/// sent again, not when the look was made.
 pub fn same_observation(a: &FleetMsg, b: &FleetMsg) -> bool {
     let close = |x: f64, y: f64| (x - y).abs() <= 1e-9 * x.abs().max(y.abs()).max(1.0);
     let ratios = match (a.ratio, b.ratio) {
         (Some(x), Some(y)) => close(x, y),
         (x, y) => x.is_none() && y.is_none(),
     };
-    a.kind == b.kind && a.seq == b.seq && a.cell == b.cell && close(a.time_s, b.time_s) && ratios
+    a.kind == b.kind && a.seq == b.seq && a.cell == b.cell && ratios
 }
 
 /// How long a `Resend` of the same first missing sequence waits before it is asked again
