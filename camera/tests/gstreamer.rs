@@ -260,9 +260,14 @@ fn a_still_image_without_imagefreeze_ends_with_a_clear_error() {
         alive: &mut || {},
     };
     let started = Instant::now();
-    let e = source
-        .capture(&waypoint(1, 0, 0), &mut out, &mut watch)
-        .expect_err("one frame, then the end");
+    // The one frame is stale when it was decoded before the capture asked (and is not taken),
+    // fresh when the capture came first (a loaded machine): then the next capture meets the end.
+    let e = match source.capture(&waypoint(1, 0, 0), &mut out, &mut watch) {
+        Err(e) => e,
+        Ok(_) => source
+            .capture(&waypoint(2, 0, 0), &mut out, &mut watch)
+            .expect_err("one frame, then the end"),
+    };
     assert!(matches!(e, CameraError::Stream { .. }), "{e:?}");
     let e = e.to_string();
     assert!(
