@@ -246,18 +246,27 @@ struct Publishers {
     reply: Publisher<'static>,
 }
 
+/// The publisher of `topic` in `vehicle`'s tree, with the topic's congestion policy (the loop's topics
+/// and the fleet's alike).
+fn declare_publisher(
+    session: &Session,
+    prefix: &str,
+    vehicle: &str,
+    topic: Topic,
+) -> Result<Publisher<'static>, ZenohError> {
+    session
+        .declare_publisher(key(prefix, vehicle, topic))
+        .congestion_control(topic.congestion_control())
+        .wait()
+        .map_err(zenoh_error(format!(
+            "declare the {} publisher",
+            topic.name()
+        )))
+}
+
 impl Publishers {
     fn declare(session: &Session, prefix: &str, vehicle: &str) -> Result<Publishers, ZenohError> {
-        let publisher = |topic: Topic| {
-            session
-                .declare_publisher(key(prefix, vehicle, topic))
-                .congestion_control(topic.congestion_control())
-                .wait()
-                .map_err(zenoh_error(format!(
-                    "declare the {} publisher",
-                    topic.name()
-                )))
-        };
+        let publisher = |topic: Topic| declare_publisher(session, prefix, vehicle, topic);
         Ok(Publishers {
             pose: publisher(Topic::Pose)?,
             status: publisher(Topic::Status)?,

@@ -47,18 +47,6 @@ fn repo() -> PathBuf {
         .unwrap_or_default()
 }
 
-fn shm_entries() -> Vec<String> {
-    let mut v: Vec<String> = std::fs::read_dir("/dev/shm")
-        .map(|d| {
-            d.filter_map(|e| e.ok())
-                .map(|e| e.file_name().to_string_lossy().into_owned())
-                .collect()
-        })
-        .unwrap_or_default();
-    v.sort();
-    v
-}
-
 /// What the stand-in planner saw or did.
 #[derive(Debug, Clone, Copy)]
 enum Event {
@@ -440,7 +428,7 @@ impl Fleet {
                 Vec::<String>::new()
             );
         }
-        let new: Vec<String> = shm_entries()
+        let new: Vec<String> = testkit::shm_entries()
             .into_iter()
             .filter(|e| !shm_before.contains(e))
             .collect();
@@ -498,7 +486,7 @@ fn quantile_ms(xs: &[Duration], p: f64) -> f64 {
 #[test]
 fn looks_and_claims_reach_every_other_vehicle_once_and_foreign_records_are_dropped() {
     let _serial = serial();
-    let shm_before = shm_entries();
+    let shm_before = testkit::shm_entries();
     let mut fleet = Fleet::start("fa", 3);
     let ids: Vec<String> = fleet.vehicles.iter().map(|v| v.id.clone()).collect();
     const LOOKS: u64 = 200;
@@ -676,7 +664,7 @@ fn foreign_records_are_dropped(fleet: &mut Fleet) {
 #[test]
 fn a_restarted_telemetry_asks_its_planner_to_resend_from_its_first_missing_sequence() {
     let _serial = serial();
-    let shm_before = shm_entries();
+    let shm_before = testkit::shm_entries();
     let mut fleet = Fleet::start("fr", 2);
     let (a, b) = (fleet.vehicles[0].id.clone(), fleet.vehicles[1].id.clone());
     for seq in 1..=5 {
@@ -740,7 +728,7 @@ fn wait_resend(planner: &mut FakePlanner) -> u64 {
 #[test]
 fn a_partitioned_vehicle_catches_up_on_every_missed_observation_through_fleet_history() {
     let _serial = serial();
-    let shm_before = shm_entries();
+    let shm_before = testkit::shm_entries();
     let mut fleet = Fleet::start("fp", 3);
     let ids: Vec<String> = fleet.vehicles.iter().map(|v| v.id.clone()).collect();
     for seq in 1..=3 {
@@ -879,7 +867,7 @@ fn relay_accept(
 #[test]
 fn a_vehicle_whose_link_drops_catches_up_once_when_it_comes_back() {
     let _serial = serial();
-    let shm_before = shm_entries();
+    let shm_before = testkit::shm_entries();
     // Vehicle 0's port is known before it starts: the relay needs it.
     let target = testkit::free_port();
     let relay = Relay::start(target);
@@ -934,7 +922,7 @@ fn a_vehicle_whose_link_drops_catches_up_once_when_it_comes_back() {
 #[test]
 fn vehicles_that_only_connect_meet_through_a_router_and_catch_up_when_it_comes_back() {
     let _serial = serial();
-    let shm_before = shm_entries();
+    let shm_before = testkit::shm_entries();
     let endpoint = format!("tcp/127.0.0.1:{}", testkit::free_port());
     let router = || {
         open_session("router", std::slice::from_ref(&endpoint), &[], None, None).expect("router")

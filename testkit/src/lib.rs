@@ -22,6 +22,20 @@ use std::net::TcpListener;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 
+/// The names in `/dev/shm`, sorted: a process test compares them before and after to show it
+/// left no shared memory behind.
+pub fn shm_entries() -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir("/dev/shm")
+        .map(|d| {
+            d.filter_map(|e| e.ok())
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .collect()
+        })
+        .unwrap_or_default();
+    v.sort();
+    v
+}
+
 /// A TCP port on 127.0.0.1 that nobody listened on a moment ago (the kernel's pick for
 /// `127.0.0.1:0`). Panics when no port can be bound.
 pub fn free_port() -> u16 {

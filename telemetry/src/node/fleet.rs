@@ -115,7 +115,7 @@ impl FleetNode {
         let (log, loaded) = OwnLog::open(&dir, &vehicle, search)?;
         report_loaded(&log, &loaded, search);
         let (events_tx, events) = mpsc::channel();
-        let publisher = |topic: Topic| declare_publisher(session, prefix, &vehicle, topic);
+        let publisher = |topic: Topic| super::declare_publisher(session, prefix, &vehicle, topic);
         let node = FleetNode {
             own_in: link.inbox_unwoken::<FleetOut>()?,
             to_planner: link.outbox::<FleetIn>()?,
@@ -380,22 +380,6 @@ fn send_catch_up(
             });
         })
         .wait()
-}
-
-fn declare_publisher(
-    session: &Session,
-    prefix: &str,
-    vehicle: &str,
-    topic: Topic,
-) -> Result<Publisher<'static>, ZenohError> {
-    session
-        .declare_publisher(key(prefix, vehicle, topic))
-        .congestion_control(topic.congestion_control())
-        .wait()
-        .map_err(zenoh_error(format!(
-            "declare the {} publisher",
-            topic.name()
-        )))
 }
 
 /// The subscribers to the others' observations and claims and to their telemetry tokens.
