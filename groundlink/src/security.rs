@@ -148,7 +148,10 @@ pub fn apply_access_control(config: &mut zenoh::Config, file: &Path) -> Result<(
 
 /// A loopback-safe zenoh configuration: `mode` (`peer`, `client` or `router`), multicast
 /// scouting and gossip off (peers are only those named), the given `listen` and `connect`
-/// endpoints, then mutual TLS when `tls` is given and access control when `acl` is given.
+/// endpoints, a lost connection tried again every second (zenoh backs off to 4 s by default,
+/// which after a long partition made a rejoin wait up to 4 s: `telemetry/tests/fleet.rs`'s 60 s
+/// partition benchmark), then mutual TLS when `tls` is given and access control when `acl` is
+/// given.
 ///
 /// Both the telemetry stage and the ground station build their sessions through this function.
 pub fn session_config(
@@ -164,6 +167,7 @@ pub fn session_config(
     insert(&mut config, "scouting/gossip/enabled", "false")?;
     insert(&mut config, "listen/endpoints", &json_strings(listen))?;
     insert(&mut config, "connect/endpoints", &json_strings(connect))?;
+    insert(&mut config, "connect/retry", r#"{"period_max_ms": 1000}"#)?;
     if let Some(tls) = tls {
         apply_tls(&mut config, tls)?;
     }
@@ -347,6 +351,8 @@ mod tests {
                 .expect("connect")
                 .contains("tcp/127.0.0.1:7448")
         );
+        let retry = c.get_json("connect/retry").expect("retry");
+        assert!(retry.contains(r#""period_max_ms":1000"#), "{retry}");
     }
 
     #[test]

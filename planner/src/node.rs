@@ -16,7 +16,7 @@
 //! and a [`FleetKind::Resend`] from telemetry has the own observations from its sequence on
 //! sent again, [`RESEND_BATCH`] at a time. Alone, no fleet service is opened.
 
-use crate::fleet::FleetSpec;
+use crate::fleet::{FleetRefused, FleetSpec};
 use crate::ground_check::{self, Answer, GroundCheck};
 use crate::journal::{Journal, JournalError};
 use crate::online::{
@@ -412,7 +412,8 @@ impl Stage {
     }
 
     /// Takes the fleet's records that arrived: a resend request is answered, another
-    /// vehicle's record is journaled and applied once, a refused one is logged.
+    /// vehicle's record is journaled and applied once, a refused one is logged (at debug level
+    /// once this mission is over: the others fly on and their looks keep coming).
     fn take_fleet(&mut self) -> Result<(), StageError> {
         let Some(fleet) = &self.ports.fleet else {
             return Ok(());
@@ -425,6 +426,7 @@ impl Stage {
             match self.mission.fleet_record(&r) {
                 Ok(Some(record)) => self.apply(record)?,
                 Ok(None) => {}
+                Err(ended @ FleetRefused::Ended { .. }) => tracing::debug!("{ended}"),
                 Err(refused) => tracing::warn!("refused fleet record: {refused}"),
             }
         }

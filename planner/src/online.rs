@@ -952,10 +952,18 @@ impl OnlineMission {
         let Some(fleet) = self.fleet.as_mut() else {
             return Ok(());
         };
-        if fleet.apply(&mut self.belief, obs, now_s)? == fleet::Outcome::Found {
-            self.end = Some(MissionEnd::Found);
-            self.found_cell = Some(obs.cell);
-            self.found_by = Some(obs.vehicle.clone());
+        let p_before = self.belief.p(obs.cell);
+        match fleet.apply(&mut self.belief, obs, now_s)? {
+            fleet::Outcome::Found => {
+                self.end = Some(MissionEnd::Found);
+                self.found_cell = Some(obs.cell);
+                self.found_by = Some(obs.vehicle.clone());
+            }
+            fleet::Outcome::Applied => {
+                self.undetected *=
+                    fleet_miss_factor(&obs.evidence, self.belief.sensor().e_d, p_before)
+            }
+            fleet::Outcome::Repeat => {}
         }
         Ok(())
     }
@@ -1115,8 +1123,9 @@ impl OnlineMission {
     }
 
     /// Probability that the search would have detected the target by now under the planner's
-    /// sensor model: `1 − Π (1 − (1−e_d)·p_k)` over the looks, with a ruled-out cell's whole
-    /// probability for a rejected false alarm.
+    /// sensor model: `1 − Π (1 − (1−e_d)·p_k)` over the looks (in a fleet, the other vehicles'
+    /// looks that moved the map too, weighed with this vehicle's `e_d`), with a ruled-out cell's
+    /// whole probability for a rejected false alarm.
     pub fn searched(&self) -> f64 {
         1.0 - self.undetected
     }
@@ -1129,6 +1138,18 @@ impl OnlineMission {
     /// The planner's name.
     pub fn planner_name(&self) -> &str {
         self.planner.name()
+    }
+}
+
+/// The factor another vehicle's applied observation puts on the probability that the search
+/// has not yet detected the target (see [`OnlineMission::searched`]): a look that moved the map
+/// (a ratio other than 1) as if this vehicle had taken it, a rejection the cell's whole
+/// probability `p_before`; a look held for its verdict, and a confirmation, nothing.
+fn fleet_miss_factor(evidence: &fleet::Evidence, e_d: f64, p_before: f64) -> f64 {
+    match evidence {
+        fleet::Evidence::Look { ratio } if *ratio != 1.0 => 1.0 - (1.0 - e_d) * p_before,
+        fleet::Evidence::Verdict(Verdict::Rejected) => 1.0 - p_before,
+        fleet::Evidence::Look { .. } | fleet::Evidence::Verdict(_) => 1.0,
     }
 }
 

@@ -503,6 +503,35 @@ fn another_vehicles_rejection_rules_the_cell_out() {
 }
 
 #[test]
+fn the_others_looks_and_rejections_count_once_toward_the_searched_probability() {
+    let mut v = Vehicle::new("uav2", 0, 1e9);
+    let e_d = sensor().e_d;
+    let (looked, ruled_out) = (grid().id(6, 5), grid().id(3, 4));
+    let p_look = v.mission.belief().p(looked);
+    assert_eq!(v.mission.searched(), 0.0);
+    let mut r = FleetRecord::new(FleetKind::Look, "uav1", SEARCH);
+    (r.sequence, r.cell, r.ratio) = (1, looked as u32, 0.2);
+    assert!(v.receive(&r));
+    let after_look = (1.0 - e_d) * p_look;
+    assert!((v.mission.searched() - after_look).abs() < 1e-12);
+    assert!(!v.receive(&r), "a repeat");
+    assert!((v.mission.searched() - after_look).abs() < 1e-12);
+    let mut held = FleetRecord::new(FleetKind::Look, "uav1", SEARCH);
+    (held.sequence, held.cell, held.ratio) = (2, ruled_out as u32, 1.0);
+    assert!(v.receive(&held));
+    assert!(
+        (v.mission.searched() - after_look).abs() < 1e-12,
+        "a look held for its verdict moved nothing"
+    );
+    let p_ruled = v.mission.belief().p(ruled_out);
+    let mut rejected = FleetRecord::new(FleetKind::Rejected, "uav1", SEARCH);
+    (rejected.sequence, rejected.cell) = (3, ruled_out as u32);
+    assert!(v.receive(&rejected));
+    let expected = 1.0 - (1.0 - after_look) * (1.0 - p_ruled);
+    assert!((v.mission.searched() - expected).abs() < 1e-12);
+}
+
+#[test]
 fn replaying_a_journal_with_fleet_records_rebuilds_the_same_state() {
     let dir = testkit::TempDir::new("fleet-replay");
     let path = dir.join("journal.jsonl");

@@ -12,11 +12,12 @@ use groundlink::wire::FleetMsg;
 use messages::{FleetIn, FleetKind, FleetOut, FleetRecord};
 use std::collections::BTreeMap;
 use std::fs::File;
+use std::io::{ErrorKind, Read, Write};
 use std::net::{Shutdown, TcpListener, TcpStream};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc;
 use std::sync::{Mutex, MutexGuard};
 use std::thread::JoinHandle;
@@ -770,13 +771,22 @@ fn a_partitioned_vehicle_catches_up_on_every_missed_observation_through_fleet_hi
     fleet.shut_down(&shm_before);
 }
 
-/// A TCP relay on loopback from `port` to `target`, which can cut every connection through it
-/// (and refuse new ones) and let them through again: a radio link that drops and comes back.
+/// How the relay's link fails.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Outage {
+    /// Every connection is closed at once and new ones are refused: a radio modem that reports
+    /// its loss, so zenoh learns of it at once.
+    Closed,
+    /// Bytes stop both ways without a close and new connections wait unanswered: out of radio
+    /// range, so zenoh learns of it only when its lease runs out.
+    Silent,
+}
+
+/// A TCP relay on loopback from `port` to `target` whose link can fail (see [`Outage`]) and
+/// come back.
 struct Relay {
     port: u16,
-    cut: Arc<AtomicBool>,
-    stop: Arc<AtomicBool>,
-    streams: Arc<Mutex<Vec<TcpStream>>>,
+    link: RelayLink,
     thread: Option<JoinHandle<()>>,
 }
 
@@ -785,18 +795,14 @@ impl Relay {
         let listener = TcpListener::bind("127.0.0.1:0").expect("bind the relay");
         listener.set_nonblocking(true).expect("non-blocking");
         let port = listener.local_addr().expect("address").port();
-        let cut = Arc::new(AtomicBool::new(false));
-        let stop = Arc::new(AtomicBool::new(false));
-        let streams = Arc::new(Mutex::new(Vec::new()));
+        let link = RelayLink::default();
         let thread = {
-            let (cut, stop, streams) = (cut.clone(), stop.clone(), streams.clone());
-            std::thread::spawn(move || relay_accept(&listener, target, &cut, &stop, &streams))
+            let link = link.clone();
+            std::thread::spawn(move || relay_accept(&listener, target, &link))
         };
         Relay {
             port,
-            cut,
-            stop,
-            streams,
+            link,
             thread: Some(thread),
         }
     }
@@ -805,45 +811,73 @@ impl Relay {
         format!("tcp/127.0.0.1:{}", self.port)
     }
 
+    /// Fails the link as `outage` says.
+    fn fail(&self, outage: Outage) {
+        match outage {
+            Outage::Closed => self.close_all(),
+            Outage::Silent => self.link.stalled.store(true, Ordering::SeqCst),
+        }
+    }
+
     /// Closes every connection and refuses new ones.
-    fn cut(&self) {
-        self.cut.store(true, Ordering::SeqCst);
-        let mut streams = self.streams.lock().unwrap_or_else(|e| e.into_inner());
+    fn close_all(&self) {
+        self.link.cut.store(true, Ordering::SeqCst);
+        let mut streams = self.link.streams.lock().unwrap_or_else(|e| e.into_inner());
         for s in streams.drain(..) {
             let _ = s.shutdown(Shutdown::Both);
         }
     }
 
+    /// Bytes relayed so far, both ways.
+    fn bytes(&self) -> u64 {
+        self.link.bytes.load(Ordering::SeqCst)
+    }
+
     fn restore(&self) {
-        self.cut.store(false, Ordering::SeqCst);
+        self.link.cut.store(false, Ordering::SeqCst);
+        self.link.stalled.store(false, Ordering::SeqCst);
     }
 }
 
 impl Drop for Relay {
     fn drop(&mut self) {
-        self.stop.store(true, Ordering::SeqCst);
-        self.cut();
+        self.link.stop.store(true, Ordering::SeqCst);
+        self.close_all();
         if let Some(t) = self.thread.take() {
             let _ = t.join();
         }
     }
 }
 
-/// Accepts until `stop` (at most 10 minutes), relaying each connection both ways.
-fn relay_accept(
-    listener: &TcpListener,
-    target: u16,
-    cut: &AtomicBool,
-    stop: &AtomicBool,
-    streams: &Mutex<Vec<TcpStream>>,
-) {
-    let deadline = Instant::now() + Duration::from_secs(600);
-    while !stop.load(Ordering::SeqCst) && Instant::now() < deadline {
+/// What the relay's threads share.
+#[derive(Default, Clone)]
+struct RelayLink {
+    /// Refuse new connections (the old ones were closed).
+    cut: Arc<AtomicBool>,
+    /// Move no byte and accept nothing.
+    stalled: Arc<AtomicBool>,
+    stop: Arc<AtomicBool>,
+    streams: Arc<Mutex<Vec<TcpStream>>>,
+    /// Bytes relayed, both ways.
+    bytes: Arc<AtomicU64>,
+}
+
+/// The longest the relay's threads run.
+const RELAY_LIFE: Duration = Duration::from_secs(600);
+
+/// Accepts until stopped (at most [`RELAY_LIFE`]), relaying each connection both ways.
+fn relay_accept(listener: &TcpListener, target: u16, link: &RelayLink) {
+    let deadline = Instant::now() + RELAY_LIFE;
+    while !link.stop.load(Ordering::SeqCst) && Instant::now() < deadline {
+        if link.stalled.load(Ordering::SeqCst) {
+            std::thread::sleep(Duration::from_millis(10));
+            continue;
+        }
         let Ok((inbound, _)) = listener.accept() else {
             std::thread::sleep(Duration::from_millis(10));
             continue;
         };
-        if cut.load(Ordering::SeqCst) {
+        if link.cut.load(Ordering::SeqCst) {
             continue;
         }
         let Ok(outbound) = TcpStream::connect(("127.0.0.1", target)) else {
@@ -852,71 +886,175 @@ fn relay_accept(
         let _ = inbound.set_nonblocking(false);
         let pairs = [(&inbound, &outbound), (&outbound, &inbound)];
         for (from, to) in pairs {
-            if let (Ok(mut r), Ok(mut w)) = (from.try_clone(), to.try_clone()) {
-                std::thread::spawn(move || {
-                    let _ = std::io::copy(&mut r, &mut w);
-                    let _ = w.shutdown(Shutdown::Both);
-                });
+            if let (Ok(r), Ok(w)) = (from.try_clone(), to.try_clone()) {
+                let link = link.clone();
+                std::thread::spawn(move || relay_pump(r, w, &link));
             }
         }
-        let mut kept = streams.lock().unwrap_or_else(|e| e.into_inner());
+        let mut kept = link.streams.lock().unwrap_or_else(|e| e.into_inner());
         kept.extend([inbound, outbound]);
     }
 }
 
-#[test]
-fn a_vehicle_whose_link_drops_catches_up_once_when_it_comes_back() {
-    let _serial = serial();
+/// Copies `from` to `to` while the link is not stalled, until either side closes or the relay
+/// stops; then closes both.
+fn relay_pump(mut from: TcpStream, mut to: TcpStream, link: &RelayLink) {
+    let _ = from.set_read_timeout(Some(Duration::from_millis(20)));
+    let mut buf = vec![0u8; 1 << 16];
+    let deadline = Instant::now() + RELAY_LIFE;
+    while !link.stop.load(Ordering::SeqCst) && Instant::now() < deadline {
+        if link.stalled.load(Ordering::SeqCst) {
+            std::thread::sleep(Duration::from_millis(10));
+            continue;
+        }
+        match from.read(&mut buf) {
+            Ok(0) => break,
+            Ok(n) => {
+                if to.write_all(&buf[..n]).is_err() {
+                    break;
+                }
+                link.bytes.fetch_add(n as u64, Ordering::SeqCst);
+            }
+            Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {}
+            Err(_) => break,
+        }
+    }
+    let _ = to.shutdown(Shutdown::Both);
+    let _ = from.shutdown(Shutdown::Both);
+}
+
+/// How long the link is down and how often each vehicle looks meanwhile.
+struct Partition {
+    outage: Outage,
+    length: Duration,
+    look_every: Duration,
+}
+
+/// Vehicle 1 reaches vehicle 0 only through a relay (vehicle 0 only listens); after one look
+/// each, the link fails for `p.length` while both vehicles look (and claim) every
+/// `p.look_every`. Checks that once the link is back each vehicle gets every look of the other
+/// once, through one catch-up per rejoin, and prints how long that took.
+fn partition_and_rejoin(tag: &str, p: &Partition) {
     let shm_before = testkit::shm_entries();
     // Vehicle 0's port is known before it starts: the relay needs it.
     let target = testkit::free_port();
     let relay = Relay::start(target);
-    let through = relay.endpoint();
-    // Vehicle 0 only listens; vehicle 1 reaches it through the relay only.
     let net = Net {
         listen: vec![
             vec![format!("tcp/127.0.0.1:{target}")],
             vec![format!("tcp/127.0.0.1:{}", testkit::free_port())],
         ],
-        connect: vec![Vec::new(), vec![through]],
+        connect: vec![Vec::new(), vec![relay.endpoint()]],
     };
-    let mut fleet = Fleet::start_with("fl", net);
+    let mut fleet = Fleet::start_with(tag, net);
     let ids: Vec<String> = fleet.vehicles.iter().map(|v| v.id.clone()).collect();
-    fleet.vehicles[0].planner.send(fleet.look(0, 1));
-    fleet.vehicles[1].planner.wait_for(&ids[0], [1]);
-    // The link drops; both telemetries run on, vehicle 0's looks reach no one.
-    relay.cut();
-    const LAST: u64 = 20;
-    for seq in 2..=LAST {
+    // The link's cost of a look: vehicle 0 looks and claims, vehicle 1 only listens.
+    const STEADY: u64 = 20;
+    let bytes_before = relay.bytes();
+    for seq in 1..=STEADY {
         fleet.vehicles[0].planner.send(fleet.look(0, seq));
-        std::thread::sleep(Duration::from_millis(10));
+        fleet.vehicles[0]
+            .planner
+            .send(fleet.claim(0, &[seq as u32]));
+        std::thread::sleep(Duration::from_millis(50));
     }
-    std::thread::sleep(Duration::from_millis(300));
-    let during: Vec<u64> = fleet.vehicles[1]
-        .planner
-        .observations_of(&ids[0])
-        .into_keys()
+    fleet.vehicles[1].planner.wait_for(&ids[0], 1..=STEADY);
+    let per_look = (relay.bytes() - bytes_before) as f64 / STEADY as f64;
+    fleet.vehicles[1].planner.send(fleet.look(1, 1));
+    fleet.vehicles[0].planner.wait_for(&ids[1], [1]);
+    relay.fail(p.outage);
+    let down = Instant::now();
+    let mut last = [STEADY, 1];
+    while down.elapsed() < p.length {
+        std::thread::sleep(p.look_every.min(p.length.saturating_sub(down.elapsed())));
+        for (i, seq) in last.iter_mut().enumerate() {
+            *seq += 1;
+            fleet.vehicles[i].planner.send(fleet.look(i, *seq));
+            fleet.vehicles[i]
+                .planner
+                .send(fleet.claim(i, &[*seq as u32]));
+        }
+    }
+    std::thread::sleep(Duration::from_millis(100));
+    let before = [STEADY, 1];
+    for (i, other) in [(1, 0), (0, 1)] {
+        let during = fleet.vehicles[i].planner.observations_of(&ids[other]);
+        assert_eq!(
+            during.keys().copied().collect::<Vec<u64>>(),
+            (1..=before[other]).collect::<Vec<u64>>(),
+            "the link was down ({:?})",
+            p.outage
+        );
+    }
+    let logs_before: Vec<usize> = fleet
+        .vehicles
+        .iter()
+        .map(|v| v.stage.log_text().len())
         .collect();
-    assert_eq!(during, vec![1], "the link was cut");
-    let first_run = fleet.vehicles[1].stage.log_text().len();
     let back = Instant::now();
     relay.restore();
-    let done = fleet.vehicles[1].planner.wait_for(&ids[0], 2..=LAST);
+    let mut took = Vec::new();
+    for (i, other) in [(1, 0), (0, 1)] {
+        let missed = before[other] + 1..=last[other];
+        let done = fleet.vehicles[i].planner.wait_for(&ids[other], missed);
+        took.push(done.duration_since(back).as_secs_f64() * 1e3);
+    }
     std::thread::sleep(SETTLE);
-    let got = fleet.vehicles[1].planner.observations_of(&ids[0]);
-    assert!(got.values().all(|&n| n == 1), "each once: {got:?}");
-    let log = fleet.vehicles[1].stage.log_text().split_off(first_run);
-    let n = log
-        .matches(&format!("caught up with {} after", ids[0]))
-        .count();
-    assert_eq!(n, 1, "one catch-up per rejoin: {log}");
+    for (i, other) in [(1, 0), (0, 1)] {
+        let got = fleet.vehicles[i].planner.observations_of(&ids[other]);
+        assert!(got.values().all(|&n| n == 1), "each once: {got:?}");
+        let log = fleet.vehicles[i].stage.log_text().split_off(logs_before[i]);
+        let n = log
+            .matches(&format!("caught up with {} after", ids[other]))
+            .count();
+        assert_eq!(
+            n, 1,
+            "{} catches up on {} once per rejoin: {log}",
+            ids[i], ids[other]
+        );
+    }
     println!(
-        "fleet catch-up: {} observations missed while the link was down were in the other vehicle's fleet-in {:.0} ms after the link came back (zenoh's reconnection included)",
-        LAST - 1,
-        done.duration_since(back).as_secs_f64() * 1e3
+        "fleet link: a look with its claim is {per_look:.0} bytes through the relay (zenoh's framing included); link {:?} for {:.1} s, {} looks of each vehicle missed: vehicle 1 had vehicle 0's {:.0} ms and vehicle 0 had vehicle 1's {:.0} ms after the link came back (zenoh's reconnection included)",
+        p.outage,
+        p.length.as_secs_f64(),
+        last[1] - 1,
+        took[0],
+        took[1]
     );
     fleet.shut_down(&shm_before);
     drop(relay);
+}
+
+#[test]
+fn a_vehicle_whose_link_drops_catches_up_once_both_ways_when_it_comes_back() {
+    let _serial = serial();
+    partition_and_rejoin(
+        "fl",
+        &Partition {
+            outage: Outage::Closed,
+            length: Duration::from_millis(300),
+            look_every: Duration::from_millis(15),
+        },
+    );
+}
+
+/// The benchmark of a 60 s partition, both ways a link can fail, a look (and a claim) of each
+/// vehicle every second: `cargo test --release -p telemetry --test fleet -- --ignored
+/// --nocapture` (about three minutes).
+#[test]
+#[ignore = "a benchmark of about three minutes: run with --ignored"]
+fn a_60_s_partition_heals_both_ways() {
+    let _serial = serial();
+    for (tag, outage) in [("fb", Outage::Closed), ("fs", Outage::Silent)] {
+        partition_and_rejoin(
+            tag,
+            &Partition {
+                outage,
+                length: Duration::from_secs(60),
+                look_every: Duration::from_secs(1),
+            },
+        );
+    }
 }
 
 #[test]
