@@ -44,13 +44,14 @@ struct ReferenceBox {
     score: f64,
 }
 
-/// Every sample frame gives the training script's top-5 boxes (its own ONNX Runtime run on
-/// Pillow-decoded pixels): centres and sizes within a pixel, calibrated scores within 0.03 (the
-/// two JPEG decoders differ by a grey level here and there, and the Platt slope of about 3
-/// magnifies a raw difference of 0.005), and the calibrated frame score.
 /// Raw peak scores below this are far under any threshold the card can choose.
 const WEAK_PEAK: f64 = 0.3;
 
+/// Every sample frame gives the training script's top-5 boxes (its own ONNX Runtime run on
+/// Pillow-decoded pixels): centres and sizes within a pixel (within 5 px for a peak under
+/// [`WEAK_PEAK`]), calibrated scores within 0.03 (the two JPEG decoders differ by a grey level
+/// here and there, and the Platt slope of about 3 magnifies a raw difference of 0.005), and the
+/// calibrated frame score.
 #[test]
 fn boxes_match_the_training_scripts_decoder() {
     let text = std::fs::read_to_string(repo().join("training/logs/sar_detect_reference.json"))

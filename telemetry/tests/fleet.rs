@@ -964,7 +964,8 @@ fn partition_and_rejoin(tag: &str, p: &Partition) {
     fleet.vehicles[0].planner.wait_for(&ids[1], [1]);
     relay.fail(p.outage);
     let down = Instant::now();
-    let mut last = [STEADY, 1];
+    let before = [STEADY, 1];
+    let mut last = before;
     while down.elapsed() < p.length {
         std::thread::sleep(p.look_every.min(p.length.saturating_sub(down.elapsed())));
         for (i, seq) in last.iter_mut().enumerate() {
@@ -976,7 +977,6 @@ fn partition_and_rejoin(tag: &str, p: &Partition) {
         }
     }
     std::thread::sleep(Duration::from_millis(100));
-    let before = [STEADY, 1];
     for (i, other) in [(1, 0), (0, 1)] {
         let during = fleet.vehicles[i].planner.observations_of(&ids[other]);
         assert_eq!(
