@@ -55,6 +55,10 @@ pub enum AutopilotError {
 impl AutopilotError {
     /// Whether a restart would meet the same error (launch does not restart the stage).
     pub fn is_configuration(&self) -> bool {
-        matches!(self, Self::Config(_) | Self::Open { .. })
+        match self {
+            Self::Config(_) | Self::Open { .. } => true,
+            Self::Transport(e) => e.is_incurable(),
+            _ => false,
+        }
     }
 }

@@ -33,6 +33,11 @@ fn main() -> anyhow::Result<()> {
         None => node::Flight::Simulated,
     };
     let stop = transport::stop_flag().context("cannot install the stop handler")?;
-    node::run(&mission.vehicle, camera, flight, stop).context("camera stage failed")?;
+    match node::run(&mission.vehicle, camera, flight, stop) {
+        Err(e) if e.is_configuration() => {
+            transport::exit_on_configuration_error(&anyhow::Error::new(e).context("camera stage"))
+        }
+        ran => ran.context("camera stage failed")?,
+    };
     Ok(())
 }

@@ -35,6 +35,13 @@ pub enum NodeError {
     Camera(#[from] CameraError),
 }
 
+impl NodeError {
+    /// Whether a restart would meet the same error (launch does not restart the stage).
+    pub fn is_configuration(&self) -> bool {
+        matches!(self, NodeError::Transport(e) if e.is_incurable())
+    }
+}
+
 /// Who flies the vehicle to each waypoint.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Flight {

@@ -39,6 +39,13 @@ pub enum NodeError {
     Transport(#[from] TransportError),
 }
 
+impl NodeError {
+    /// Whether a restart would meet the same error (launch does not restart the stage).
+    pub fn is_configuration(&self) -> bool {
+        matches!(self, NodeError::Transport(e) if e.is_incurable())
+    }
+}
+
 /// The frames the camera was told to send (the mission's `camera` section).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ExpectedFrame {

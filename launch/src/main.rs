@@ -25,9 +25,15 @@ struct Args {
     /// Seconds a stage gets to stop after SIGTERM before it is killed.
     #[arg(long, default_value_t = 3.0)]
     grace_s: f64,
+    /// Fly nothing: remove what killed stages left of the mission's vehicle in iceoryx2's
+    /// files (half-made services, dead nodes), then list what is left (exit 0 when nothing).
+    #[arg(long)]
+    clean: bool,
 }
 
 fn main() {
+    transport::init_logging();
+    let _launch = tracing::info_span!("launch").entered();
     let code = match fly() {
         Ok(code) => code,
         Err(e) => {
@@ -49,6 +55,9 @@ fn fly() -> Result<i32> {
     let path = args
         .mission
         .unwrap_or_else(|| PathBuf::from(DEFAULT_MISSION));
+    if args.clean {
+        return clean(&path);
+    }
     let prepared = prepare(&path).with_context(|| format!("mission {}", path.display()))?;
     let simulated = prepared.mission.camera.source == mission::CameraSource::Sim
         && prepared.mission.autopilot.is_none();
@@ -63,4 +72,38 @@ fn fly() -> Result<i32> {
     let wall = started.elapsed().as_secs_f64();
     print!("{}", report(&outcome, wall, simulated));
     Ok(outcome.exit_code())
+}
+
+/// `launch --clean MISSION`: under the vehicle's lock (refused while a launch flies it), removes
+/// its half-made services and dead nodes and prints what iceoryx2 still keeps of it.
+fn clean(path: &std::path::Path) -> Result<i32> {
+    let mission = mission::MissionFile::load(path)?;
+    let vehicle = &mission.vehicle;
+    let holder = format!("launch --clean, pid {}", std::process::id());
+    let _lock = transport::lock::take(
+        &launch::lock::vehicle_lock_path(vehicle),
+        &format!("vehicle {vehicle}"),
+        &holder,
+        transport::lock::Wait::No,
+    )?;
+    let live = transport::live_nodes(vehicle)?;
+    if !live.is_empty() {
+        anyhow::bail!(
+            "vehicle {vehicle} has live stages ({}): stop them first",
+            live.join(", ")
+        );
+    }
+    launch::supervise::clean_vehicle(vehicle)?;
+    let left = transport::repair::leftovers(vehicle)?;
+    if left.is_empty() {
+        println!("vehicle {vehicle}: nothing left in iceoryx2's files");
+        return Ok(0);
+    }
+    for (service, state) in &left.services {
+        println!("vehicle {vehicle}: service {service} {}", state.describe());
+    }
+    for (node, state) in &left.nodes {
+        println!("vehicle {vehicle}: node {node} {state}");
+    }
+    Ok(1)
 }

@@ -95,6 +95,14 @@ pub const MIN_OUTPUT_FREE_BYTES: u64 = 64 << 20;
 pub fn prepare(path: &Path) -> Result<Prepared, LaunchError> {
     let path = std::path::absolute(path).unwrap_or_else(|_| path.to_owned());
     let mission = MissionFile::load(&path)?;
+    // First of all: no other launch may fly this vehicle or write this output folder while
+    // this one checks, cleans and repairs.
+    let holder = format!(
+        "launch pid {}, mission {}",
+        std::process::id(),
+        path.display()
+    );
+    let lock = lock_mission(&mission.vehicle, &mission.output.dir, &holder)?;
     let setup = vehicle_setup(&mission).map_err(|source| LaunchError::Setup {
         path: path.clone(),
         source,
@@ -113,26 +121,8 @@ pub fn prepare(path: &Path) -> Result<Prepared, LaunchError> {
     if let Some(a) = &mission.autopilot {
         check_autopilot_link(&a.url)?;
     }
-    let holder = format!(
-        "launch pid {}, mission {}",
-        std::process::id(),
-        path.display()
-    );
-    let lock = lock_mission(&mission.vehicle, &mission.output.dir, &holder)?;
     check_output_space(&mission.output.dir)?;
-    let dead = clean_dead_nodes()?;
-    if dead.cleaned > 0 {
-        eprintln!(
-            "[launch] removed what {} dead node(s) of earlier runs left in shared memory",
-            dead.cleaned
-        );
-    }
-    if let Some(e) = dead.last_error {
-        eprintln!(
-            "[launch] warning: {} dead node(s) of earlier runs could not be removed from shared memory ({e}); they do not hold this vehicle's services",
-            dead.stuck
-        );
-    }
+    clean_dead_nodes()?;
     let alive = live_nodes(&mission.vehicle)?;
     if !alive.is_empty() {
         return Err(LaunchError::VehicleBusy {
@@ -140,6 +130,7 @@ pub fn prepare(path: &Path) -> Result<Prepared, LaunchError> {
             nodes: alive.join(", "),
         });
     }
+    clean_vehicle(&mission.vehicle)?;
     if mission.output.result().exists() {
         set_aside_ended_mission(&mission)?;
     } else if mission.output.journal().exists() {
@@ -155,6 +146,24 @@ pub fn prepare(path: &Path) -> Result<Prepared, LaunchError> {
         mission,
         lock,
     })
+}
+
+/// Removes what killed processes left of vehicle `vehicle` in iceoryx2's files: half-made
+/// services ([`transport::repair`], which logs each), then dead nodes (a dead node whose
+/// clean-up failed on such a service is cleaned once the service is gone). A dead node that
+/// still cannot be removed is named with iceoryx2's reason.
+pub fn clean_vehicle(vehicle: &str) -> Result<(), LaunchError> {
+    let dead = clean_dead_nodes()?;
+    transport::repair::repair_vehicle(vehicle)?;
+    let after = clean_dead_nodes()?;
+    let cleaned = dead.cleaned + after.cleaned;
+    if cleaned > 0 {
+        tracing::info!("removed what {cleaned} dead node(s) of earlier runs left in shared memory");
+    }
+    for (node, why) in &after.stuck {
+        tracing::warn!("dead iceoryx2 node {node} cannot be removed: {why}");
+    }
+    Ok(())
 }
 
 /// A finished mission is flown anew: its result is kept as `result.prev.json`, its journal
@@ -391,7 +400,7 @@ pub fn run(prepared: Prepared, options: &Options) -> Result<Outcome, LaunchError
     print_last_lines(&rx);
     // The watcher's node goes with it (it wakes at least every 200 ms to see `done`).
     let _ = watcher.join();
-    clean_dead_nodes()?;
+    clean_vehicle(&mission.vehicle)?;
     drop(lock);
     Ok(outcome)
 }
@@ -522,6 +531,9 @@ fn start_due(
         let Some(stage) = stages.get_mut(&name) else {
             continue;
         };
+        // What the stage's death may have left half-made would keep its successor from
+        // opening its services.
+        clean_vehicle(&ctx.mission.vehicle).map_err(|e| format!("{e:#}"))?;
         let child = spawn(
             &name,
             &stage.program,

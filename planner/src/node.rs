@@ -86,7 +86,8 @@ impl StageError {
                     | std::io::ErrorKind::ReadOnlyFilesystem
                     | std::io::ErrorKind::NotADirectory
             ),
-            StageError::Transport(_) | StageError::Result { .. } => false,
+            StageError::Transport(e) => e.is_incurable(),
+            StageError::Result { .. } => false,
         }
     }
 }

@@ -87,10 +87,8 @@ impl StageError {
             | StageError::Grid(_)
             | StageError::Session(_)
             | StageError::Bridge(BridgeError::NoSpace { .. }) => true,
-            StageError::Transport(_)
-            | StageError::Zenoh(_)
-            | StageError::Bridge(_)
-            | StageError::OwnLog(_) => false,
+            StageError::Transport(e) => e.is_incurable(),
+            StageError::Zenoh(_) | StageError::Bridge(_) | StageError::OwnLog(_) => false,
         }
     }
 }

@@ -241,6 +241,8 @@ pub struct Stage {
     pub command: PathBuf,
     /// `backoff_ms`, when given.
     pub backoff_ms: Option<u64>,
+    /// `backoff_max_ms`, when given.
+    pub backoff_max_ms: Option<u64>,
     /// `max_restarts`, when given.
     pub max_restarts: Option<u32>,
     /// `restart_window_s`, when given.
@@ -442,6 +444,9 @@ impl Mission {
             if let Some(ms) = s.backoff_ms {
                 line(&mut t, "backoff_ms", &ms.to_string());
             }
+            if let Some(ms) = s.backoff_max_ms {
+                line(&mut t, "backoff_max_ms", &ms.to_string());
+            }
             if let Some(n) = s.max_restarts {
                 line(&mut t, "max_restarts", &n.to_string());
             }
@@ -581,6 +586,7 @@ impl Stage {
             name: name.to_owned(),
             command: command.into(),
             backoff_ms: None,
+            backoff_max_ms: None,
             max_restarts: None,
             restart_window_s: None,
             hang_timeout_ms: None,

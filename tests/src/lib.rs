@@ -362,6 +362,122 @@ pub fn assert_nothing_left(mission: &TestMission) {
     );
     let nodes = transport::live_nodes(&mission.file.vehicle).expect("node list");
     assert!(nodes.is_empty(), "live iceoryx2 nodes left: {nodes:?}");
+    let left = transport::repair::leftovers(&mission.file.vehicle).expect("iceoryx2's files");
+    assert!(
+        left.is_empty(),
+        "iceoryx2 keeps services or nodes of vehicle {}: {left:?}",
+        mission.file.vehicle
+    );
+}
+
+/// Half-made services of vehicle `vehicle` in iceoryx2's files now (what a kill at the wrong
+/// instant leaves before launch's repair removes it).
+pub fn half_made_services(vehicle: &str) -> usize {
+    transport::repair::leftovers(vehicle)
+        .map(|l| l.services.iter().filter(|(_, s)| s.is_half_made()).count())
+        .unwrap_or(0)
+}
+
+/// Leaves vehicle `vehicle`'s services that `open` opens half-made, exactly as a process killed
+/// between two of iceoryx2's steps leaves them: each service is created, its static config file
+/// kept, the service removed with its last user, and the file written back, read-only
+/// (`finished`: a kill while the service was being removed) or read-write (a kill while it was
+/// being created). Only services that did not exist before are laid. Returns those laid.
+pub fn lay_half_made_services(
+    vehicle: &str,
+    finished: bool,
+    open: impl FnOnce(&transport::Link) -> Box<dyn std::any::Any>,
+) -> Vec<String> {
+    use std::os::unix::fs::PermissionsExt;
+    let services: Vec<_> = transport::repair::vehicle_services(vehicle)
+        .into_iter()
+        .filter(|s| {
+            transport::repair::inspect(s).expect("inspect")
+                == transport::repair::ServiceState::Absent
+        })
+        .collect();
+    let kept: Vec<(PathBuf, Vec<u8>, String)> = {
+        let link = transport::Link::open(vehicle, "maker").expect("node");
+        let _ports = open(&link);
+        services
+            .iter()
+            .filter_map(|s| {
+                let path = transport::repair::static_config_path(s).expect("path");
+                std::fs::read(&path).ok().map(|b| (path, b, s.name.clone()))
+            })
+            .collect()
+    };
+    let mode = if finished { 0o444 } else { 0o600 };
+    for (path, bytes, _) in &kept {
+        std::fs::write(path, bytes).expect("writing the static config back");
+        std::fs::set_permissions(path, std::fs::Permissions::from_mode(mode)).expect("mode");
+    }
+    kept.into_iter().map(|(_, _, name)| name).collect()
+}
+
+/// A mission flown under launch while one stage was SIGKILLed again and again as it started.
+pub struct StartupKills {
+    /// The mission.
+    pub mission: TestMission,
+    /// launch's exit code.
+    pub exit_code: i32,
+    /// Kills made.
+    pub kills: usize,
+    /// Kills after which a half-made service of the vehicle was seen (the window was hit).
+    pub left_half_made: usize,
+}
+
+/// Flies `mission` under launch and SIGKILLs each new process of the stage running `program`
+/// `kills` times, each `delay(k)` after it was first seen, counting the kills that left a
+/// half-made service behind; then lets the mission finish. Bounded: 20 s for each new process,
+/// 240 s in all.
+pub fn kill_while_starting(
+    mission: TestMission,
+    program: &str,
+    kills: usize,
+    delay: impl Fn(usize) -> Duration,
+) -> StartupKills {
+    let running = launch(&mission);
+    let needle = mission.path.display().to_string();
+    let result_path = mission.file.output.result();
+    let until = Instant::now() + Duration::from_secs(240);
+    let (mut last, mut made, mut left_half_made) = (None, 0, 0);
+    while made < kills && Instant::now() < until && !result_path.exists() {
+        let seen = Instant::now() + Duration::from_secs(20);
+        let pid = loop {
+            let new = pids_with(&needle, Some(program))
+                .into_iter()
+                .find(|&p| Some(p) != last);
+            if new.is_some() || Instant::now() > seen {
+                break new;
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        };
+        let Some(pid) = pid else { break };
+        std::thread::sleep(delay(made));
+        sigkill(pid);
+        last = Some(pid);
+        made += 1;
+        if half_made_services(&mission.file.vehicle) > 0 {
+            left_half_made += 1;
+        }
+    }
+    let exit_code = running.wait(Duration::from_secs(240), &mission);
+    StartupKills {
+        mission,
+        exit_code,
+        kills: made,
+        left_half_made,
+    }
+}
+
+/// A number of tries from environment variable `name` (the repeat script asks for more),
+/// `default` when unset.
+pub fn tries_from_env(name: &str, default: usize) -> usize {
+    std::env::var(name)
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
 }
 
 /// Checks the journal: every look from 1 to the last applied exactly once, in order.

@@ -14,7 +14,9 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
+pub mod lock;
 pub mod logging;
+pub mod repair;
 pub mod stage_loop;
 
 pub use logging::init_logging;
@@ -82,6 +84,27 @@ pub enum TransportError {
         "stage name {0:?} must be lower-case letters, digits and '_' (no '-', which ends the vehicle id in a node name)"
     )]
     BadStageName(String),
+    /// A service cannot be opened, and a restart would meet the same: launch does not retry.
+    #[error("iceoryx2 cannot open the service {service}: {message}; {tried}")]
+    Unopenable {
+        /// The service.
+        service: String,
+        /// iceoryx2's error.
+        message: String,
+        /// What was tried, and what to do.
+        tried: String,
+    },
+    /// iceoryx2's files of a service could not be read or removed.
+    #[error("cannot read or remove iceoryx2's file {path}")]
+    ServiceFiles {
+        /// The file.
+        path: std::path::PathBuf,
+        /// The error.
+        source: std::io::Error,
+    },
+    /// A vehicle's lock could not be taken.
+    #[error(transparent)]
+    Lock(#[from] lock::LockError),
     /// A frame does not fit the publisher's slice.
     #[error("frame of {bytes} bytes exceeds the camera's maximum of {max} bytes")]
     FrameTooLarge {
@@ -90,6 +113,103 @@ pub enum TransportError {
         /// The largest frame the publisher was created for.
         max: usize,
     },
+}
+
+impl TransportError {
+    /// Whether a restart of the stage would meet the same error (launch does not restart it).
+    pub fn is_incurable(&self) -> bool {
+        matches!(
+            self,
+            TransportError::Unopenable { .. } | TransportError::BadStageName(_)
+        )
+    }
+}
+
+/// How an opening of a service failed, for what to do next.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum OpenFailure {
+    /// The service may be half-made by a killed process: repair it, then try once more.
+    MaybeHalfMade,
+    /// No restart changes it (other types or settings, another iceoryx2 version, permissions).
+    Incurable,
+    /// Anything else: the stage fails and launch may restart it.
+    Other,
+}
+
+/// The kinds of iceoryx2's open-or-create errors.
+trait OpenError: Debug {
+    fn failure(&self) -> OpenFailure;
+}
+
+impl OpenError
+    for iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError
+{
+    fn failure(&self) -> OpenFailure {
+        use iceoryx2::service::builder::publish_subscribe::{
+            PublishSubscribeCreateError as C, PublishSubscribeOpenError as O,
+            PublishSubscribeOpenOrCreateError as E,
+        };
+        match self {
+            E::SystemInFlux
+            | E::PublishSubscribeOpenError(
+                O::HangsInCreation | O::ServiceInCorruptedState | O::IsMarkedForDestruction,
+            )
+            | E::PublishSubscribeCreateError(
+                C::HangsInCreation | C::ServiceInCorruptedState | C::AlreadyExists,
+            ) => OpenFailure::MaybeHalfMade,
+            E::PublishSubscribeOpenError(
+                O::IncompatibleTypes
+                | O::IncompatibleMessagingPattern
+                | O::IncompatibleAttributes
+                | O::DoesNotSupportRequestedMinBufferSize
+                | O::DoesNotSupportRequestedMinHistorySize
+                | O::DoesNotSupportRequestedMinSubscriberBorrowedSamples
+                | O::DoesNotSupportRequestedAmountOfPublishers
+                | O::DoesNotSupportRequestedAmountOfSubscribers
+                | O::DoesNotSupportRequestedAmountOfNodes
+                | O::IncompatibleOverflowBehavior
+                | O::InsufficientPermissions
+                | O::VersionMismatch
+                | O::InvalidTypeDefinition
+                | O::UnableToAcquireTypeDefinition,
+            )
+            | E::PublishSubscribeCreateError(C::InsufficientPermissions) => OpenFailure::Incurable,
+            _ => OpenFailure::Other,
+        }
+    }
+}
+
+impl OpenError for iceoryx2::service::builder::event::EventOpenOrCreateError {
+    fn failure(&self) -> OpenFailure {
+        use iceoryx2::service::builder::event::{
+            EventCreateError as C, EventOpenError as O, EventOpenOrCreateError as E,
+        };
+        match self {
+            E::SystemInFlux
+            | E::EventOpenError(
+                O::HangsInCreation | O::ServiceInCorruptedState | O::IsMarkedForDestruction,
+            )
+            | E::EventCreateError(C::ServiceInCorruptedState | C::AlreadyExists) => {
+                OpenFailure::MaybeHalfMade
+            }
+            E::EventOpenError(
+                O::IncompatibleMessagingPattern
+                | O::IncompatibleAttributes
+                | O::IncompatibleDeadline
+                | O::IncompatibleNotifierCreatedEvent
+                | O::IncompatibleNotifierDroppedEvent
+                | O::IncompatibleNotifierDeadEvent
+                | O::DoesNotSupportRequestedAmountOfNotifiers
+                | O::DoesNotSupportRequestedAmountOfListeners
+                | O::DoesNotSupportRequestedMaxEventId
+                | O::DoesNotSupportRequestedAmountOfNodes
+                | O::InsufficientPermissions
+                | O::VersionMismatch,
+            )
+            | E::EventCreateError(C::InsufficientPermissions) => OpenFailure::Incurable,
+            _ => OpenFailure::Other,
+        }
+    }
 }
 
 fn ice<E: Debug>(action: &'static str, service: &str) -> impl FnOnce(E) -> TransportError {
@@ -175,6 +295,46 @@ impl Message for Heartbeat {
     const PUBLISHERS: usize = HEARTBEAT_PUBLISHERS;
 }
 
+/// Lists every message type's topic and event once, so that [`repair`] knows every service of
+/// a vehicle.
+macro_rules! message_topics {
+    ($($t:ty),* $(,)?) => {
+        /// The topics of the message types (each its own publish-subscribe service).
+        const MESSAGE_TOPICS: &[&str] = &[$(<$t as Message>::TOPIC),*];
+        /// The events the message types' senders notify.
+        const MESSAGE_EVENTS: &[&str] = &[$(<$t as Message>::EVENT),*];
+    };
+}
+message_topics!(
+    Waypoint,
+    Detection,
+    Command,
+    CommandReply,
+    AlertEvent,
+    MapChange,
+    MissionStatus,
+    AutopilotState,
+    FleetOut,
+    FleetIn,
+    Heartbeat,
+);
+
+/// Every publish-subscribe topic of a vehicle: the message types', frames and snapshots.
+pub fn all_topics() -> Vec<&'static str> {
+    let mut topics = MESSAGE_TOPICS.to_vec();
+    topics.extend([FRAMES_TOPIC, SNAPSHOT_TOPIC]);
+    topics
+}
+
+/// Every wake-up event of a vehicle, once each (several topics share one).
+pub fn all_events() -> Vec<&'static str> {
+    let mut events = MESSAGE_EVENTS.to_vec();
+    events.push(FRAMES_TOPIC);
+    events.sort_unstable();
+    events.dedup();
+    events
+}
+
 /// The topic frames travel on.
 pub const FRAMES_TOPIC: &str = "frames";
 /// The topic whole-map snapshots travel on.
@@ -229,16 +389,16 @@ impl Link {
     }
 
     fn event(&self, topic: &str) -> Result<(Notifier<Ipc>, Listener<Ipc>), TransportError> {
-        let name = format!("{}/event", service_name(&self.vehicle, topic));
+        let name = repair::event_service_name(&self.vehicle, topic);
         let sn = ServiceName::new(&name).map_err(ice("name the service", &name))?;
-        let event = self
-            .node
-            .service_builder(&sn)
-            .event()
-            .max_notifiers(4 * MAX_SUBSCRIBERS)
-            .max_listeners(4 * MAX_SUBSCRIBERS)
-            .open_or_create()
-            .map_err(ice("open the event service", &name))?;
+        let event = self.open_or_repair(&name, MessagingPattern::Event, || {
+            self.node
+                .service_builder(&sn)
+                .event()
+                .max_notifiers(4 * MAX_SUBSCRIBERS)
+                .max_listeners(4 * MAX_SUBSCRIBERS)
+                .open_or_create()
+        })?;
         let notifier = event
             .notifier_builder()
             .create()
@@ -248,6 +408,55 @@ impl Link {
             .create()
             .map_err(ice("create a listener", &name))?;
         Ok((notifier, listener))
+    }
+
+    /// Opens (or creates) service `name` with `open`; when that fails in a way a half-made
+    /// service explains, repairs it ([`repair::repair`]: removed if it stays half-made) and
+    /// tries once more. A failure no restart can clear is [`TransportError::Unopenable`].
+    fn open_or_repair<S, E: OpenError>(
+        &self,
+        name: &str,
+        pattern: MessagingPattern,
+        mut open: impl FnMut() -> Result<S, E>,
+    ) -> Result<S, TransportError> {
+        let first = match open() {
+            Ok(service) => return Ok(service),
+            Err(e) => e,
+        };
+        let unopenable = |e: &E, tried: &str| TransportError::Unopenable {
+            service: name.to_owned(),
+            message: format!("{e:?}"),
+            tried: tried.to_owned(),
+        };
+        match first.failure() {
+            OpenFailure::Other => return Err(ice("open the service", name)(first)),
+            OpenFailure::Incurable => {
+                return Err(unopenable(
+                    &first,
+                    "other processes use it with other settings or types, or this one may not open it (a restart meets the same; stop them, or run `launch clean`)",
+                ));
+            }
+            OpenFailure::MaybeHalfMade => {}
+        }
+        let service = repair::VehicleService {
+            name: name.to_owned(),
+            pattern,
+        };
+        let repaired = repair::repair(&self.vehicle, std::slice::from_ref(&service))?;
+        match open() {
+            Ok(service) => Ok(service),
+            Err(e) if repaired.is_empty() => Err(unopenable(
+                &e,
+                &format!(
+                    "it stays in this state though no dead process's leftovers explain it ({}); stop every stage of the vehicle and run `launch clean MISSION`",
+                    repair::inspect(&service).map_or("unreadable", |s| s.describe())
+                ),
+            )),
+            Err(e) => Err(unopenable(
+                &e,
+                "its half-made files were removed and it still cannot be opened; stop every stage of the vehicle and run `launch clean MISSION`",
+            )),
+        }
     }
 
     fn service_id(&self, topic: &str) -> Result<(String, ServiceName), TransportError> {
@@ -304,17 +513,18 @@ impl Link {
         iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>,
         TransportError,
     > {
-        self.node
-            .service_builder(sn)
-            .publish_subscribe::<T>()
-            .max_publishers(T::PUBLISHERS)
-            .max_subscribers(MAX_SUBSCRIBERS)
-            .subscriber_max_buffer_size(T::BUFFER)
-            .subscriber_max_borrowed_samples(2)
-            .history_size(0)
-            .enable_safe_overflow(true)
-            .open_or_create()
-            .map_err(ice("open the service", name))
+        self.open_or_repair(name, MessagingPattern::PublishSubscribe, || {
+            self.node
+                .service_builder(sn)
+                .publish_subscribe::<T>()
+                .max_publishers(T::PUBLISHERS)
+                .max_subscribers(MAX_SUBSCRIBERS)
+                .subscriber_max_buffer_size(T::BUFFER)
+                .subscriber_max_borrowed_samples(2)
+                .history_size(0)
+                .enable_safe_overflow(true)
+                .open_or_create()
+        })
     }
 
     fn slice_service<H: Debug + ZeroCopySend + Default + 'static>(
@@ -324,19 +534,19 @@ impl Link {
         buffer: usize,
     ) -> Result<(String, PubSub<[u8], H>), TransportError> {
         let (name, sn) = self.service_id(topic)?;
-        let service = self
-            .node
-            .service_builder(&sn)
-            .publish_subscribe::<[u8]>()
-            .user_header::<H>()
-            .max_publishers(MAX_PUBLISHERS)
-            .max_subscribers(subscribers)
-            .subscriber_max_buffer_size(buffer)
-            .subscriber_max_borrowed_samples(FRAME_BORROWED)
-            .history_size(0)
-            .enable_safe_overflow(true)
-            .open_or_create()
-            .map_err(ice("open the service", &name))?;
+        let service = self.open_or_repair(&name, MessagingPattern::PublishSubscribe, || {
+            self.node
+                .service_builder(&sn)
+                .publish_subscribe::<[u8]>()
+                .user_header::<H>()
+                .max_publishers(MAX_PUBLISHERS)
+                .max_subscribers(subscribers)
+                .subscriber_max_buffer_size(buffer)
+                .subscriber_max_borrowed_samples(FRAME_BORROWED)
+                .history_size(0)
+                .enable_safe_overflow(true)
+                .open_or_create()
+        })?;
         Ok((name, service))
     }
 
@@ -606,12 +816,10 @@ impl SnapshotInbox {
 pub struct DeadNodes {
     /// Dead nodes whose resources were removed.
     pub cleaned: usize,
-    /// Dead nodes whose resources could not be removed (a process killed while it was
-    /// creating a service leaves such a node), with iceoryx2's error for the last one. They
-    /// do not stop anyone else's services.
-    pub stuck: usize,
-    /// iceoryx2's error for the last stuck node.
-    pub last_error: Option<String>,
+    /// Dead nodes whose resources could not be removed, by name (or id, when the node's
+    /// details are unreadable), with iceoryx2's error: a service the node used that is
+    /// half-made can stop it ([`repair::repair`] removes such services).
+    pub stuck: Vec<(String, String)>,
 }
 
 /// Removes what nodes of dead processes left in shared memory.
@@ -620,12 +828,13 @@ pub fn clean_dead_nodes() -> Result<DeadNodes, TransportError> {
     let mut out = DeadNodes::default();
     Node::<Ipc>::list(Config::global_config(), |state| {
         if let NodeState::Dead(view) = state {
+            let name = view
+                .details()
+                .as_ref()
+                .map_or_else(|| format!("{:?}", view.id()), |d| d.name().to_string());
             match view.try_remove_stale_resources() {
                 Ok(()) => out.cleaned += 1,
-                Err(e) => {
-                    out.stuck += 1;
-                    out.last_error = Some(format!("{e:?}"));
-                }
+                Err(e) => out.stuck.push((name, format!("{e:?}"))),
             }
         }
         CallbackProgression::Continue
@@ -663,7 +872,7 @@ fn is_stage_name(stage: &str) -> bool {
 
 /// Whether node `name` is a stage of vehicle `vehicle` (`<vehicle>-<stage>`, the whole id:
 /// vehicle `a`'s nodes are not vehicle `a-b`'s).
-fn node_of_vehicle(name: &str, vehicle: &str) -> bool {
+pub(crate) fn node_of_vehicle(name: &str, vehicle: &str) -> bool {
     name.strip_prefix(vehicle)
         .and_then(|rest| rest.strip_prefix('-'))
         .is_some_and(is_stage_name)

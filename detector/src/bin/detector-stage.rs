@@ -31,10 +31,21 @@ fn main() -> Result<()> {
         .context("reading the detector settings")
         .unwrap_or_else(|e| transport::exit_on_configuration_error(&e));
     let stop = transport::stop_flag().context("installing the stop handler")?;
-    let mut stage = Stage::open(&config)
-        .with_context(|| format!("starting with model {}", config.model.display()))?;
+    let mut stage = match Stage::open(&config) {
+        Err(e) if e.is_configuration() => transport::exit_on_configuration_error(
+            &anyhow::Error::new(e).context("opening the detector's services"),
+        ),
+        opened => {
+            opened.with_context(|| format!("starting with model {}", config.model.display()))?
+        }
+    };
     tracing::info!("ready: {}", stage.describe());
-    let stats = stage.run(&stop).context("serving frames")?;
+    let stats = match stage.run(&stop) {
+        Err(e) if e.is_configuration() => {
+            transport::exit_on_configuration_error(&anyhow::Error::new(e).context("serving frames"))
+        }
+        ran => ran.context("serving frames")?,
+    };
     tracing::info!(
         "stopped: {} frames received, {} refused, {} detections ({} positive)",
         stats.received,
