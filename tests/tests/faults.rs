@@ -90,6 +90,22 @@ fn no_stage_survives_a_killed_launch() {
         cleaned, 0,
         "stages died without cleaning their shared memory"
     );
+    // The killed launch could not remove its vehicle lock's file; `launch --clean` takes the
+    // lock (the kernel freed it) and removes it, and finds nothing else of the vehicle.
+    let lock = transport::lock::vehicle_lock_path(&m.file.vehicle);
+    assert!(lock.exists(), "{}", lock.display());
+    let clean = std::process::Command::new(binary("launch"))
+        .arg("--clean")
+        .arg(&m.path)
+        .output()
+        .expect("launch --clean");
+    let said = String::from_utf8_lossy(&clean.stdout);
+    assert!(
+        clean.status.success() && said.contains("nothing left"),
+        "{said}{}",
+        String::from_utf8_lossy(&clean.stderr)
+    );
+    assert!(!lock.exists(), "the stale lock file is gone");
     assert_eq!(shm_entries(), shm_before, "something left in /dev/shm");
 }
 
