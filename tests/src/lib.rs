@@ -215,8 +215,14 @@ pub struct Launched {
 
 /// Starts `launch` on `mission` (no progress bar), its output to a log file in the test folder.
 pub fn launch(mission: &TestMission) -> Launched {
+    launch_with_env(mission, &[])
+}
+
+/// [`launch`] with environment variables `env` set for launch and its stages.
+pub fn launch_with_env(mission: &TestMission, env: &[(&str, &Path)]) -> Launched {
     let log = std::fs::File::create(mission.dir.join("launch.log")).expect("log file");
     let child = Command::new(binary("launch"))
+        .envs(env.iter().copied())
         .arg(&mission.path)
         .arg("--no-progress")
         .stdin(Stdio::null())

@@ -40,11 +40,14 @@ fn two_launches_of_one_vehicle_started_together_fly_it_once() {
     let _serial = serial();
     let first = write_mission("twice", 41);
     let reference = fly_in_process(&first.file, 2_000);
-    // The same vehicle with its own output folder, started at the same moment.
+    // The same vehicle with its own output folder and its own temporary folder (the vehicle's
+    // lock does not follow TMPDIR: iceoryx2's services do not), started at the same moment.
     let vehicle = first.file.vehicle.clone();
     let second = write_mission_with("twiceb", 41, |m| m.vehicle = vehicle.clone());
+    let tmp = second.dir.join("tmp");
+    std::fs::create_dir_all(&tmp).expect("a temporary folder of its own");
     let a = launch(&first);
-    let b = launch(&second);
+    let b = launch_with_env(&second, &[("TMPDIR", &tmp)]);
     let (code_a, code_b) = (
         a.wait(Duration::from_secs(120), &first),
         b.wait(Duration::from_secs(120), &second),
