@@ -211,9 +211,11 @@ def gaussian_radius(h: float, w: float, min_overlap: float = 0.7) -> float:
     return min(r1, r2, r3)
 
 
-def make_targets(boxes: np.ndarray, oh: int, ow: int):
-    """Boxes [n, 5] in crop pixels -> heatmap target, ignore mask and regression targets."""
-    heat = np.zeros((oh, ow), np.float32)
+def make_targets(boxes: np.ndarray, oh: int, ow: int, classes: tuple[int, ...] = (PERSON,)):
+    """Boxes [n, 5] in crop pixels -> heatmap targets [len(classes), oh, ow] (one Gaussian per box of
+    each class), the ignore mask (DontCare regions), and the regression targets and their mask at
+    the centre of every box of those classes (size and offset are shared by the classes)."""
+    heat = np.zeros((len(classes), oh, ow), np.float32)
     keep = np.ones((oh, ow), np.float32)
     reg = np.zeros((4, oh, ow), np.float32)
     regmask = np.zeros((oh, ow), np.float32)
@@ -224,7 +226,7 @@ def make_targets(boxes: np.ndarray, oh: int, ow: int):
             d, e = int(max(0, math.floor(y1 / STRIDE))), int(min(oh, math.ceil(y2 / STRIDE)))
             keep[d:e, a:b] = 0.0
     for c, x1, y1, x2, y2 in boxes:
-        if c != PERSON:
+        if int(c) not in classes:
             continue
         w, h = x2 - x1, y2 - y1
         cx, cy = (x1 + x2) / 2 / STRIDE, (y1 + y2) / 2 / STRIDE
@@ -235,8 +237,9 @@ def make_targets(boxes: np.ndarray, oh: int, ow: int):
         sigma = (2 * r + 1) / 6
         g = np.exp(-((xx - ix) ** 2 + (yy - iy) ** 2) / (2 * sigma**2))
         g[g < 1e-3] = 0
-        np.maximum(heat, g, out=heat)
-        keep[max(0, iy - 1) : iy + 2, max(0, ix - 1) : ix + 2] = 1.0  # a person next to DontCare counts
+        channel = heat[classes.index(int(c))]
+        np.maximum(channel, g, out=channel)
+        keep[max(0, iy - 1) : iy + 2, max(0, ix - 1) : ix + 2] = 1.0  # an object next to DontCare counts
         reg[:, iy, ix] = [math.log(w / 16.0), math.log(h / 16.0), cx - ix, cy - iy]
         regmask[iy, ix] = 1.0
     return heat, keep, reg, regmask
@@ -505,7 +508,10 @@ def selftest() -> None:
     # targets: a 16x16 person centred at (40, 24) lands in cell (40, 24) / STRIDE, offset 0, log size 0
     heat_t, keep, reg, rm = make_targets(np.array([[0, 32, 16, 48, 32]], np.float32), 16, 20)
     cy, cx = 24 // STRIDE, 40 // STRIDE
-    assert heat_t[cy, cx] == 1.0 and rm.sum() == 1 and np.allclose(reg[:, cy, cx], [0, 0, 0, 0])
+    assert heat_t[0, cy, cx] == 1.0 and rm.sum() == 1 and np.allclose(reg[:, cy, cx], [0, 0, 0, 0])
+    # with the vehicle classes a car gets its own channel, and size/offset targets like a person
+    heat_t, _, _, rm = make_targets(np.array([[1, 32, 16, 48, 32]], np.float32), 16, 20, classes=(0, 1, 2, 3))
+    assert heat_t.shape == (4, 16, 20) and heat_t[1, cy, cx] == 1.0 and heat_t[0].max() == 0 and rm.sum() == 1
     # DontCare cells are ignored, except around a person's centre
     _, keep, _, _ = make_targets(np.array([[4, 0, 0, 40, 40]], np.float32), 16, 20)
     assert keep[: 40 // STRIDE, : 40 // STRIDE].sum() == 0 and keep.sum() == 16 * 20 - (40 // STRIDE) ** 2
@@ -513,6 +519,47 @@ def selftest() -> None:
 
 
 # ---------------------------------------------------------------- training
+
+
+def train_epoch(model, opt, x, labels, rng, bs: int, crop: int, bf16: bool, classes: tuple[int, ...], after_step):
+    """One pass over the training frames in a random order (one random crop each, batches of bs),
+    with focal loss on every class's heatmap and L1 on size and offset; `after_step(k)` is called
+    after optimiser step k of the epoch (the learning-rate schedule). Returns the mean losses."""
+    model.train()
+    o = crop // STRIDE
+    steps = len(x) // bs
+    perm = rng.permutation(len(x))
+    sums = np.zeros(3)
+    t0 = time.time()
+    for b in range(steps):
+        xb = torch.empty((bs, 1, crop, crop))
+        tgt = [np.empty((bs, len(classes), o, o), np.float32), np.empty((bs, o, o), np.float32),
+               np.empty((bs, 4, o, o), np.float32), np.empty((bs, o, o), np.float32)]
+        for i, fi in enumerate(perm[b * bs : (b + 1) * bs]):
+            img, bx = sample_crop(x[fi], labels[fi], crop, rng)
+            xb[i, 0] = img
+            for t, v in zip(tgt, make_targets(bx, o, o, classes)):
+                t[i] = v
+        heat_t, keep, reg_t, rm = (torch.from_numpy(t) for t in tgt)
+        xb = xb.contiguous(memory_format=torch.channels_last)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            lg, reg = model.raw(xb)
+        lg, reg = lg.float(), reg.float()
+        l_hm = focal_loss(lg, heat_t, keep[:, None])
+        npos = rm.sum().clamp(min=1.0)
+        l_size = (F.l1_loss(reg[:, 0:2], reg_t[:, 0:2], reduction="none") * rm[:, None]).sum() / npos
+        l_off = (F.l1_loss(reg[:, 2:4], reg_t[:, 2:4], reduction="none") * rm[:, None]).sum() / npos
+        loss = l_hm + l_size + l_off
+        opt.zero_grad()
+        loss.backward()
+        nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+        opt.step()
+        after_step(b)
+        sums += [l_hm.item(), l_size.item(), l_off.item()]
+        if b % 20 == 0:
+            print(f"    step {b}/{steps} hm {l_hm.item():.3f} size {l_size.item():.3f} off {l_off.item():.3f}"
+                  f" ({time.time() - t0:.0f} s)", flush=True)
+    return sums / steps
 
 
 def train_one(seed: int, epochs: int, bs: int, crop: int, log, limit: int = 0, bf16: bool = False):
@@ -535,7 +582,6 @@ def train_one(seed: int, epochs: int, bs: int, crop: int, log, limit: int = 0, b
     sched = torch.optim.lr_scheduler.LambdaLR(
         opt, lambda k: (k + 1) / warm if k < warm else 0.5 * (1 + math.cos(math.pi * (k - warm) / max(1, total - warm)))
     )
-    o = crop // STRIDE
     epoch_seconds = []
     ckpt = CACHE / f"{RUN}_seed{seed}.ckpt"
     config = dict(epochs=epochs, bs=bs, crop=crop, limit=limit, bf16=bf16)
@@ -552,41 +598,10 @@ def train_one(seed: int, epochs: int, bs: int, crop: int, log, limit: int = 0, b
         start, epoch_seconds = state["epoch"], state["epoch_seconds"]
         log(f"  seed {seed}: resumed from {ckpt.name} after epoch {start}/{epochs}")
     for ep in range(start, epochs):
-        model.train()
         t0, c0 = time.time(), time.process_time()
-        perm = rng.permutation(len(x))
-        sums = np.zeros(3)
-        for b in range(steps):
-            xb = torch.empty((bs, 1, crop, crop))
-            tgt = [np.empty((bs, o, o), np.float32), np.empty((bs, o, o), np.float32),
-                   np.empty((bs, 4, o, o), np.float32), np.empty((bs, o, o), np.float32)]
-            for i, fi in enumerate(perm[b * bs : (b + 1) * bs]):
-                img, bx = sample_crop(x[fi], labels[fi], crop, rng)
-                xb[i, 0] = img
-                for t, v in zip(tgt, make_targets(bx, o, o)):
-                    t[i] = v
-            heat_t, keep, reg_t, rm = (torch.from_numpy(t) for t in tgt)
-            xb = xb.contiguous(memory_format=torch.channels_last)
-            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-                lg, reg = model.raw(xb)
-            lg, reg = lg.float()[:, 0], reg.float()
-            l_hm = focal_loss(lg, heat_t, keep)
-            npos = rm.sum().clamp(min=1.0)
-            l_size = (F.l1_loss(reg[:, 0:2], reg_t[:, 0:2], reduction="none") * rm[:, None]).sum() / npos
-            l_off = (F.l1_loss(reg[:, 2:4], reg_t[:, 2:4], reduction="none") * rm[:, None]).sum() / npos
-            loss = l_hm + l_size + l_off
-            opt.zero_grad()
-            loss.backward()
-            nn.utils.clip_grad_norm_(model.parameters(), 10.0)
-            opt.step()
-            sched.step()
-            sums += [l_hm.item(), l_size.item(), l_off.item()]
-            if b % 20 == 0:
-                print(f"    step {b}/{steps} hm {l_hm.item():.3f} size {l_size.item():.3f} off {l_off.item():.3f}"
-                      f" ({time.time() - t0:.0f} s)", flush=True)
+        s = train_epoch(model, opt, x, labels, rng, bs, crop, bf16, (PERSON,), lambda _: sched.step())
         dt, dc = time.time() - t0, time.process_time() - c0
         epoch_seconds.append(dict(wall=dt, cpu=dc))
-        s = sums / steps
         log(f"  seed {seed} epoch {ep + 1}/{epochs} loss hm {s[0]:.4f} size {s[1]:.4f} offset {s[2]:.4f} "
             f"({dt:.0f} s wall, {dc:.0f} s CPU)")
         CACHE.mkdir(parents=True, exist_ok=True)
