@@ -2,7 +2,7 @@
 # Runs the fault tests (tests/tests/faults.rs) RUNS times in a row and prints, per test, how
 # many runs it failed, and the kills each kill test made and how many of them left a half-made
 # iceoryx2 service (the window the recovery is for). Not part of the suite: it shows the fault
-# tests hold. Figures: docs/recovery.md.
+# tests hold. Each run's log stays in target/repeat-faults/. Figures: docs/recovery.md.
 # Usage: bash scripts/repeat_faults.sh [RUNS] [STARTUP_KILLS] [END_KILLS] [TEST FILTER...]
 #   (run it alone on the machine: the fault tests compare /dev/shm before and after)
 #   RUNS           runs of the whole file (default 20)
@@ -15,8 +15,8 @@ runs="${1:-20}"
 export SAR_STARTUP_KILLS="${2:-12}" SAR_END_KILLS="${3:-2}"
 shift $(($# < 3 ? $# : 3))
 cargo build --workspace --bins --tests --quiet
-logs="$(mktemp -d)"
-trap 'rm -rf "$logs"' EXIT
+logs="target/repeat-faults"
+rm -rf "$logs" && mkdir -p "$logs"
 started=$SECONDS
 for run in $(seq 1 "$runs"); do
   if cargo test -p vehicle-tests --test faults -- --test-threads 1 --nocapture "$@" \
@@ -35,14 +35,17 @@ kills = collections.defaultdict(lambda: [0, 0])
 leaked = collections.Counter()
 for f in sorted(logs.glob("run*.log")):
     text = f.read_text(errors="replace")
-    for name, outcome in re.findall(r"^\.*test (\S+) \.\.\. (ok|FAILED)", text, re.M):
-        (passed if outcome == "ok" else failed)[name] += 1
-    for stage, n, hit in re.findall(r"^\.*(\w+): (\d+) kills in start-up .*?, (\d+) left a half-made service", text, re.M):
+    # --nocapture interleaves the tests' own lines with the harness's, so no line anchors.
+    names = set(re.findall(r"test (\S+) \.\.\. ", text))
+    failing = set(re.findall(r"^---- (\S+) stdout ----", text, re.M))
+    for name in names:
+        (failed if name in failing else passed)[name] += 1
+    for stage, n, hit in re.findall(r"(\w+): (\d+) kills in start-up .*?, (\d+) left a half-made service", text, re.M):
         kills[f"{stage} start-up"][0] += int(n)
         kills[f"{stage} start-up"][1] += int(hit)
-    for stage, n in re.findall(r"^\.*(\w+): killed in (\d+) of \d+ mission ends", text, re.M):
+    for stage, n in re.findall(r"(\w+): killed in (\d+) of \d+ mission ends", text, re.M):
         kills[f"{stage} mission end"][0] += int(n)
-    for stage, n in re.findall(r"^\.*(\w+): start-up kills leaked (\d+) listener event segment", text, re.M):
+    for stage, n in re.findall(r"(\w+): start-up kills leaked (\d+) listener event segment", text, re.M):
         leaked[stage] += int(n)
 print(f"\n{runs} runs of tests/tests/faults.rs")
 print(f"{'test':58} {'failed':>6} {'passed':>6}")
