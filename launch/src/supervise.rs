@@ -89,8 +89,8 @@ pub const MIN_OUTPUT_FREE_BYTES: u64 = 64 << 20;
 /// planner will fly, shared memory, the stage programs, the camera's image folders, that no
 /// other launch flies this vehicle or writes this output folder (their locks are taken), the
 /// output folder's free space, the journal, the telemetry stage's listen ports and the
-/// autopilot's address. Also
-/// removes what dead nodes left in shared memory. An unfinished mission's journal is resumed;
+/// autopilot's address. Also removes what killed stages left of the vehicle in iceoryx2's files
+/// ([`clean_vehicle`]). An unfinished mission's journal is resumed;
 /// a finished mission is flown anew (its result kept as `result.prev.json`).
 pub fn prepare(path: &Path) -> Result<Prepared, LaunchError> {
     let path = std::path::absolute(path).unwrap_or_else(|_| path.to_owned());
@@ -122,7 +122,6 @@ pub fn prepare(path: &Path) -> Result<Prepared, LaunchError> {
         check_autopilot_link(&a.url)?;
     }
     check_output_space(&mission.output.dir)?;
-    clean_dead_nodes()?;
     let alive = live_nodes(&mission.vehicle)?;
     if !alive.is_empty() {
         return Err(LaunchError::VehicleBusy {
